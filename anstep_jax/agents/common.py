@@ -1,0 +1,96 @@
+"""Pieces every agent shares: the target variant (data, not code), the trainer protocol, helpers."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from anstep_jax.config import RunConfig
+
+
+@struct.dataclass
+class TargetParams:
+    """Which n each sample uses, as *data*: one compiled program serves every variant.
+
+    ``n = min(adaptive_n(policy_age, n_max, decay), steps to the episode end / write head)``.
+    A fixed n is ``n_max = n, decay = inf``; Retrace uses ``n_max = trace_length, decay = inf``.
+    ``decay`` is in learner updates.
+    """
+
+    n_max: jax.Array  # int32 scalar
+    decay: jax.Array  # float32 scalar, learner updates; inf for a fixed n
+
+
+def decay_in_updates(config: RunConfig, buffer_size: int, updates_per_iter: int) -> float:
+    """``--decay`` converted to learner updates (see :mod:`anstep_jax.config` on units)."""
+    if config.decay_unit == "updates":
+        return float(config.decay)
+    span_updates = (buffer_size / config.num_envs) * updates_per_iter
+    return float(config.decay) * span_updates
+
+
+def target_params(config: RunConfig, buffer_size: int, updates_per_iter: int) -> TargetParams:
+    """The variant a config asks for."""
+    if config.target == "adaptive":
+        n_max, decay = config.n_max, decay_in_updates(config, buffer_size, updates_per_iter)
+    elif config.target == "nstep":
+        n_max, decay = config.n, math.inf
+    else:
+        n_max, decay = config.trace_length, math.inf
+    return TargetParams(n_max=jnp.int32(n_max), decay=jnp.float32(decay))
+
+
+def stack_variants(variants: list[TargetParams]) -> TargetParams:
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *variants)
+
+
+@dataclass(frozen=True)
+class Trainer:
+    """A compiled-once training run, split into chunks between evaluations.
+
+    ``init(key, variant) -> state`` and ``run_chunk(state, variant, chunk) -> (state, metrics)``
+    are pure and vmappable over ``(key, variant)``; ``chunk`` (the chunk index) is the same for
+    every seed and stays unbatched.  ``metrics`` is a dict of scalars per seed.
+    """
+
+    config: Any
+    init: Callable[[jax.Array, TargetParams], Any]
+    run_chunk: Callable[[Any, TargetParams, jax.Array], tuple[Any, dict]]
+    num_chunks: int
+    steps_per_chunk: int
+    variant: TargetParams
+    window: int
+
+    def train(self, key: jax.Array, variant: TargetParams | None = None):
+        """The whole run as one scan (PureJaxRL style): ``jax.jit(jax.vmap(train))(keys)``."""
+        variant = self.variant if variant is None else variant
+        state = self.init(key, variant)
+
+        def body(state, chunk):
+            return self.run_chunk(state, variant, chunk)
+
+        return jax.lax.scan(body, state, jnp.arange(self.num_chunks))
+
+
+def tree_select(pred: jax.Array, on_true, on_false):
+    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
+
+
+def all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)
+              if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
+
+
+def linear_schedule(start: float, end: float, duration: float) -> Callable[[jax.Array], jax.Array]:
+    def f(t):
+        frac = jnp.clip(t / jnp.maximum(duration, 1.0), 0.0, 1.0)
+        return start + frac * (end - start)
+
+    return f

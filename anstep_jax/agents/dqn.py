@@ -1,0 +1,335 @@
+"""Pure-JAX DQN on gymnax with fixed-n, adaptive-n (paper Algorithm 1) and Retrace targets.
+
+The paper's Q-learning side (Sec. 6.2).  The whole run (acting in ``num_envs`` gymnax envs with a
+decaying epsilon-greedy behaviour policy, replay with policy-age stamps, variable-n targets, Huber
+loss, optax update, periodic target copy, greedy evaluation) is one ``lax.scan`` per evaluation
+chunk; ``jax.jit(jax.vmap(make_train(config)))(keys)`` trains many seeds in one program.
+
+Targets, per sample ``i`` with effective ``n_i`` (paper Eq. 1, 7):
+``G_i = sum_{k<n_i} gamma^k r_k + gamma^{n_i} (1 - terminal) Q_target(s_{n_i}, argmax_a Q(s_{n_i}, a))``
+(double DQN by default).  One bootstrap evaluation per sample whatever n is.  Retrace uses the
+target network's Q and an ``target_epsilon``-greedy pi over the whole window (2T + 2 evaluations).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from anstep_jax import buffer as buffer_lib
+from anstep_jax import envs as envs_lib
+from anstep_jax import networks
+from anstep_jax import targets as targets_lib
+from anstep_jax.agents.common import (
+    TargetParams,
+    Trainer,
+    all_finite,
+    linear_schedule,
+    target_params,
+)
+from anstep_jax.config import ConfigError, RunConfig, _f
+
+
+@dataclass(frozen=True)
+class DQNConfig(RunConfig):
+    env: str = _f("CartPole-v1", "gymnax env id (MinAtar, CartPole-v1, Acrobot-v1)")
+    n_max: int = _f(8, "largest n of the adaptive target (paper Eq. 7)")
+    decay: float = _f(0.25, "adaptive decay d (see --decay-unit)")
+    decay_unit: str = _f("buffer", "unit of --decay: learner updates, or a fraction of the "
+                         "buffer's age span", choices=("updates", "buffer"))
+    num_envs: int = _f(10, "parallel environments per seed")
+    buffer_size: int = _f(10_000, "replay capacity in transitions (all lanes together)")
+    batch_size: int = _f(128, "minibatch size")
+    lr: float = _f(2.5e-4, "Adam learning rate")
+    updates_per_iter: int = _f(1, "gradient updates per iteration (one iteration = one step of all envs)")
+    learning_starts: int = _f(10_000, "environment steps before the first update")
+    target_update_every: int = _f(500, "environment steps between target-network copies")
+    epsilon_start: float = _f(1.0, "initial exploration epsilon")
+    epsilon_end: float = _f(0.05, "final exploration epsilon")
+    epsilon_fraction: float = _f(0.5, "fraction of --steps over which epsilon decays linearly")
+    eval_epsilon: float = _f(0.0, "epsilon of the evaluation policy")
+    target_epsilon: float = _f(0.0, "epsilon of Retrace's target policy pi (greedy when 0)")
+    double: bool = _f(True, "double DQN bootstrap (online argmax, target value)")
+    huber: bool = _f(False, "Huber loss instead of squared error (Huber diverged on CartPole here: docs/dqn.md)")
+    max_grad_norm: float = _f(10.0, "global gradient-norm clip (0: off)")
+    eval_every: int = _f(25_000, "environment steps between greedy evaluations")
+    steps: int = _f(500_000, "environment steps per seed")
+
+    def validate(self) -> None:
+        super().validate()
+        envs_lib.check_env_name(self.env, discrete=True)
+        if self.buffer_size < self.num_envs:
+            raise ConfigError(f"--buffer-size ({self.buffer_size}) must be >= --num-envs ({self.num_envs})")
+        per_lane = self.buffer_size // self.num_envs
+        if per_lane < self.window:
+            raise ConfigError(
+                f"the buffer holds {per_lane} steps per env lane, fewer than one window of "
+                f"{self.window} steps: raise --buffer-size or lower n"
+            )
+        if self.batch_size < 1:
+            raise ConfigError(f"--batch-size must be >= 1, got {self.batch_size}")
+        if self.batch_size > self.buffer_size:
+            raise ConfigError(f"--batch-size ({self.batch_size}) exceeds --buffer-size ({self.buffer_size})")
+        if self.updates_per_iter < 1:
+            raise ConfigError(f"--updates-per-iter must be >= 1, got {self.updates_per_iter}")
+        if not self.lr > 0:
+            raise ConfigError(f"--lr must be > 0, got {self.lr}")
+        if self.learning_starts < 0 or self.target_update_every < 1:
+            raise ConfigError("--learning-starts must be >= 0 and --target-update-every >= 1")
+        for name in ("epsilon_start", "epsilon_end", "eval_epsilon", "target_epsilon", "epsilon_fraction"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ConfigError(f"--{name.replace('_', '-')} must be in [0, 1], got {v}")
+
+
+@struct.dataclass
+class DQNState:
+    params: dict
+    target_params: dict
+    opt_state: optax.OptState
+    buffer: buffer_lib.BufferState
+    env_state: object
+    obs: jax.Array
+    key: jax.Array
+    update_count: jax.Array  # learner updates so far (the policy-age clock)
+    env_steps: jax.Array
+    episode_return: jax.Array  # [num_envs] running return of the current episodes
+
+
+def epsilon_greedy_probs(q: jax.Array, epsilon: jax.Array | float) -> jax.Array:
+    """Action probabilities of epsilon-greedy over ``q`` [..., A] (ties: first argmax)."""
+    num_actions = q.shape[-1]
+    greedy = jax.nn.one_hot(jnp.argmax(q, axis=-1), num_actions)
+    return (1.0 - epsilon) * greedy + epsilon / num_actions
+
+
+def evaluate_discrete(env, policy_fn, key, num_episodes: int, max_steps: int):
+    """Mean undiscounted return of the first episode in ``num_episodes`` parallel envs.
+
+    ``policy_fn(key, obs[E, ...]) -> actions[E]``.  Episodes longer than ``max_steps`` are cut.
+    """
+    key_reset, key_run = jax.random.split(key)
+    obs, state = jax.vmap(env.reset)(jax.random.split(key_reset, num_episodes))
+
+    def body(carry, key):
+        obs, state, ret, alive = carry
+        k_act, k_env = jax.random.split(key)
+        action = policy_fn(k_act, obs)
+        state, st = jax.vmap(env.step)(jax.random.split(k_env, num_episodes), state, action)
+        ret = ret + alive * st.reward
+        alive = alive * (1.0 - jnp.maximum(st.terminated, st.truncated).astype(jnp.float32))
+        return (st.obs, state, ret, alive), None
+
+    init = (obs, state, jnp.zeros(num_episodes), jnp.ones(num_episodes))
+    (_, _, ret, _), _ = jax.lax.scan(body, init, jax.random.split(key_run, max_steps))
+    return jnp.mean(ret)
+
+
+def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
+    """Build the DQN trainer for ``config``.  ``window`` (default ``config.window``) lets several
+    variants with different n share one program (the largest n sets it)."""
+    config.validate()
+    env = envs_lib.make_env(config.env)
+    q_net = networks.make_q_network(env)
+    window = int(window or config.window)
+    num_envs, num_actions = config.num_envs, env.num_actions
+    per_lane = config.buffer_size // num_envs
+    iters_per_chunk = config.iters_per_eval
+    learning_start_iter = config.learning_starts // num_envs
+    target_every_iter = max(1, config.target_update_every // num_envs)
+    epsilon_at = linear_schedule(
+        config.epsilon_start, config.epsilon_end, config.epsilon_fraction * config.steps
+    )
+    is_retrace = config.target == "retrace"
+    storage = env.obs_storage_dtype
+    tx = optax.chain(
+        optax.clip_by_global_norm(config.max_grad_norm) if config.max_grad_norm > 0 else optax.identity(),
+        optax.adam(config.lr),
+    )
+
+    def q_values(params, obs):
+        return q_net.apply(params, obs.astype(jnp.float32))
+
+    def init(key, variant: TargetParams) -> DQNState:
+        del variant
+        key, k_net, k_env = jax.random.split(key, 3)
+        obs, env_state = jax.vmap(env.reset)(jax.random.split(k_env, num_envs))
+        params = q_net.init(k_net, obs[:1].astype(jnp.float32))
+        example = dict(
+            obs=jnp.zeros(env.obs_shape, storage),
+            next_obs=jnp.zeros(env.obs_shape, storage),
+            action=jnp.int32(0),
+            reward=jnp.float32(0),
+            terminated=jnp.bool_(False),
+            truncated=jnp.bool_(False),
+            log_mu=jnp.float32(0),
+        )
+        return DQNState(
+            params=params,
+            target_params=params,
+            opt_state=tx.init(params),
+            buffer=buffer_lib.init(example, num_envs, per_lane),
+            env_state=env_state,
+            obs=obs,
+            key=key,
+            update_count=jnp.int32(0),
+            env_steps=jnp.int32(0),
+            episode_return=jnp.zeros(num_envs),
+        )
+
+    # ------------------------------------------------------------------------------ targets
+    def nstep_target(params, target_params, buf, win):
+        boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
+        q_next_target = q_values(target_params, boot_obs)
+        select_from = q_values(params, boot_obs) if config.double else q_next_target
+        a_star = jnp.argmax(select_from, axis=-1)
+        v = jnp.take_along_axis(q_next_target, a_star[:, None], axis=-1)[:, 0]
+        g = targets_lib.nstep_return(win.reward, buffer_lib.discounts(win, config.gamma), win.n, v)
+        return g, 1
+
+    def retrace_target(params, target_params, buf, win):
+        obs_w = buffer_lib.gather_window(buf, win, "obs")  # [B, T, ...]
+        act_w = buffer_lib.gather_window(buf, win, "action")
+        log_mu_w = buffer_lib.gather_window(buf, win, "log_mu")
+        boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
+        q_online_w = q_values(params, obs_w)  # [B, T, A]
+        q_target_w = q_values(target_params, obs_w)
+        pi_w = epsilon_greedy_probs(q_online_w, config.target_epsilon)
+        v_w = jnp.sum(pi_w * q_target_w, axis=-1)  # V(s_k) under pi, [B, T]
+        v_boot = jnp.sum(
+            epsilon_greedy_probs(q_values(params, boot_obs), config.target_epsilon)
+            * q_values(target_params, boot_obs), axis=-1)
+        # V(s_{k+1}) is V of the next window step inside the episode, and of the stored next
+        # observation at the last step (the final observation after a truncation).
+        k = jnp.arange(window)[None, :]
+        v_shift = jnp.concatenate([v_w[:, 1:], jnp.zeros_like(v_w[:, :1])], axis=1)
+        v_next = jnp.where(k == (win.n - 1)[:, None], v_boot[:, None], v_shift)
+        q_taken = jnp.take_along_axis(q_target_w, act_w[..., None], axis=-1)[..., 0]
+        log_pi = jnp.log(jnp.take_along_axis(pi_w, act_w[..., None], axis=-1)[..., 0] + 1e-12)
+        traces = targets_lib.retrace_coefficients(log_pi, log_mu_w, config.retrace_lambda)
+        g = targets_lib.retrace_return(
+            q_taken, v_next, win.reward, buffer_lib.discounts(win, config.gamma), traces, win.n
+        )
+        return g, 2 * window + 2
+
+    compute_target = retrace_target if is_retrace else nstep_target
+
+    def update(state: DQNState, variant: TargetParams, key):
+        buf = state.buffer
+        win = buffer_lib.sample(buf, key, config.batch_size, window, state.update_count,
+                                n_max=variant.n_max, decay=variant.decay)
+        obs0 = buffer_lib.gather(buf, win, "obs")
+        a0 = buffer_lib.gather(buf, win, "action")
+        g, _ = compute_target(state.params, state.target_params, buf, win)
+        g = jax.lax.stop_gradient(g)
+
+        def loss_fn(params):
+            q = jnp.take_along_axis(q_values(params, obs0), a0[:, None], axis=-1)[:, 0]
+            err = q - g
+            per = optax.huber_loss(err, delta=1.0) if config.huber else 0.5 * err**2
+            return jnp.mean(per), q
+
+        (loss, q), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        state = state.replace(params=params, opt_state=opt_state,
+                              update_count=state.update_count + 1)
+        metrics = dict(loss=loss, q_mean=jnp.mean(q), n_effective=jnp.mean(win.n.astype(jnp.float32)),
+                       policy_age=jnp.mean(win.policy_age.astype(jnp.float32)))
+        return state, metrics
+
+    zero_update_metrics = dict(loss=jnp.float32(0), q_mean=jnp.float32(0),
+                               n_effective=jnp.float32(0), policy_age=jnp.float32(0))
+
+    # ------------------------------------------------------------------------------ one iteration
+    def iteration(state: DQNState, variant: TargetParams, it):
+        key, k_act, k_explore, k_env, k_upd = jax.random.split(state.key, 5)
+        eps = epsilon_at(it * num_envs)
+        q = q_values(state.params, state.obs)
+        probs = epsilon_greedy_probs(q, eps)
+        greedy = jnp.argmax(q, axis=-1)
+        random_action = jax.random.randint(k_act, (num_envs,), 0, num_actions)
+        explore = jax.random.uniform(k_explore, (num_envs,)) < eps
+        action = jnp.where(explore, random_action, greedy).astype(jnp.int32)
+        log_mu = jnp.log(jnp.take_along_axis(probs, action[:, None], axis=-1)[:, 0])
+        env_state, st = jax.vmap(env.step)(jax.random.split(k_env, num_envs), state.env_state, action)
+        transition = dict(
+            obs=state.obs.astype(storage), next_obs=st.final_obs.astype(storage), action=action,
+            reward=st.reward, terminated=st.terminated, truncated=st.truncated, log_mu=log_mu,
+        )
+        buf = buffer_lib.add(state.buffer, transition, state.update_count)
+        ended = jnp.maximum(st.terminated, st.truncated).astype(jnp.float32)
+        ep_ret = state.episode_return + st.reward
+        state = state.replace(buffer=buf, env_state=env_state, obs=st.obs, key=key,
+                              env_steps=state.env_steps + num_envs,
+                              episode_return=ep_ret * (1.0 - ended))
+
+        def learn(state):
+            def one(s, k):
+                return update(s, variant, k)
+
+            state, m = jax.lax.scan(one, state, jax.random.split(k_upd, config.updates_per_iter))
+            return state, jax.tree.map(jnp.mean, m)
+
+        state, m = jax.lax.cond(it >= learning_start_iter, learn,
+                                lambda s: (s, zero_update_metrics), state)
+        state = state.replace(target_params=jax.lax.cond(
+            it % target_every_iter == 0, lambda: state.params, lambda: state.target_params))
+        m = dict(m, learning=(it >= learning_start_iter).astype(jnp.float32),
+                 episodes=jnp.sum(ended), episode_return_sum=jnp.sum(ended * ep_ret))
+        return state, m
+
+    def run_chunk(state: DQNState, variant: TargetParams, chunk):
+        its = chunk * iters_per_chunk + jnp.arange(iters_per_chunk)
+
+        def body(s, it):
+            return iteration(s, variant, it)
+
+        state, m = jax.lax.scan(body, state, its)
+        learning = m["learning"]
+        denom = jnp.maximum(jnp.sum(learning), 1.0)
+        key, k_eval = jax.random.split(state.key)
+        state = state.replace(key=key)
+
+        def greedy_policy(k, obs):
+            k1, k2 = jax.random.split(k)
+            q = q_values(state.params, obs)
+            rand = jax.random.randint(k1, obs.shape[:1], 0, num_actions)
+            explore = jax.random.uniform(k2, obs.shape[:1]) < config.eval_epsilon
+            return jnp.where(explore, rand, jnp.argmax(q, axis=-1)).astype(jnp.int32)
+
+        eval_return = evaluate_discrete(env, greedy_policy, k_eval, config.eval_episodes,
+                                        env.max_episode_steps)
+        episodes = jnp.sum(m["episodes"])
+        metrics = dict(
+            env_steps=state.env_steps,
+            updates=state.update_count,
+            eval_return=eval_return,
+            train_return=jnp.where(episodes > 0, jnp.sum(m["episode_return_sum"]) / jnp.maximum(episodes, 1.0), jnp.nan),
+            mean_n_effective=jnp.sum(m["n_effective"] * learning) / denom,
+            mean_policy_age=jnp.sum(m["policy_age"] * learning) / denom,
+            loss=jnp.sum(m["loss"] * learning) / denom,
+            q_mean=jnp.sum(m["q_mean"] * learning) / denom,
+            finite=all_finite((state.params, m["loss"], m["q_mean"])),
+        )
+        return state, metrics
+
+    return Trainer(
+        config=config,
+        init=init,
+        run_chunk=run_chunk,
+        num_chunks=config.num_evals,
+        steps_per_chunk=iters_per_chunk * num_envs,
+        variant=target_params(config, config.buffer_size, config.updates_per_iter),
+        window=window,
+    )
+
+
+def make_train(config: DQNConfig):
+    """``train(key) -> (final_state, metrics[num_chunks])``; vmap it over keys for seeds."""
+    return make_trainer(config).train
+

@@ -1,0 +1,219 @@
+"""A fixed-shape circular buffer of trajectories whose transitions carry policy-age stamps.
+
+Storage is laid out per environment lane, ``[num_lanes, capacity_per_lane, ...]``, so the steps of
+one lane's trajectory are consecutive in memory and a window of ``T`` steps from a start slot is a
+contiguous (modulo wrap-around) slice.  :func:`add` writes one step of every lane at the write head
+with a dynamic-update-slice (in place under ``jit`` with donation or inside ``lax.scan``; its cost
+does not grow with capacity).  :func:`sample` draws start slots uniformly over everything written
+and returns windows with the masks that keep a target inside one episode and behind the write head.
+
+A transition is a dict of arrays.  Required fields: ``reward``, ``terminated``, ``truncated``
+(float or bool).  Conventional fields used by the agents: ``obs`` (s_t), ``action`` (a_t),
+``next_obs`` (the true s_{t+1}: the final observation of the episode where it ended, never the
+next episode's first), ``log_mu`` (behaviour log-probability of ``action``, for Retrace and the
+policy-age analysis), and optionally ``env_state`` for ground-truth rollouts.  Each add stamps every
+lane's transition with the learner update counter at insertion (``insert_step``, paper Sec. 5).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import chex
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from anstep_jax import targets as targets_lib
+
+Array = jax.Array
+REQUIRED_FIELDS = ("reward", "terminated", "truncated")
+
+
+@struct.dataclass
+class BufferState:
+    """Pytree state of the buffer.
+
+    Attributes:
+      data: dict of arrays ``[num_lanes, capacity_per_lane, ...]``.
+      insert_step: ``[num_lanes, capacity_per_lane]`` int32 learner update counter at insertion.
+      pos: int32 scalar, the write head (next slot to write, the same for all lanes).
+      size: int32 scalar, how many slots per lane hold data (``<= capacity_per_lane``).
+    """
+
+    data: dict[str, Array]
+    insert_step: Array
+    pos: Array
+    size: Array
+
+    @property
+    def num_lanes(self) -> int:
+        return self.insert_step.shape[0]
+
+    @property
+    def capacity(self) -> int:
+        """Slots per lane."""
+        return self.insert_step.shape[1]
+
+
+@struct.dataclass
+class Window:
+    """A batch of sampled windows (``B`` samples, ``T`` steps each).
+
+    Attributes:
+      lane: [B] lane of each sample.
+      slot: [B, T] ring slots ``(start + k) mod capacity``.
+      reward, terminated, truncated: [B, T] float32 window fields.
+      valid: [B, T] bool, step k is inside the episode and behind the write head.
+      max_n: [B] int32, ``sum(valid)``: steps up to and including the first episode end, before
+        the write head, at most T.  The largest n the sample can use.
+      policy_age: [B] int32, learner updates between insertion of the first transition and now.
+      n: [B] int32 effective n (only when ``sample`` was given ``n_max``/``decay``; else max_n).
+    """
+
+    lane: Array
+    slot: Array
+    reward: Array
+    terminated: Array
+    truncated: Array
+    valid: Array
+    max_n: Array
+    policy_age: Array
+    n: Array
+
+    @property
+    def start(self) -> Array:
+        """[B] slot of the sampled transition itself."""
+        return self.slot[:, 0]
+
+
+def init(example: dict[str, Any], num_lanes: int, capacity_per_lane: int) -> BufferState:
+    """Allocate an empty buffer shaped after one *unbatched* transition ``example``."""
+    missing = [f for f in REQUIRED_FIELDS if f not in example]
+    if missing:
+        raise ValueError(f"buffer transition lacks required fields {missing}")
+    if num_lanes < 1 or capacity_per_lane < 1:
+        raise ValueError(
+            f"buffer needs num_lanes >= 1 and capacity_per_lane >= 1, got {num_lanes}, "
+            f"{capacity_per_lane}"
+        )
+
+    def zeros(x):
+        x = jnp.asarray(x)
+        return jnp.zeros((num_lanes, capacity_per_lane) + x.shape, x.dtype)
+
+    return BufferState(
+        data=jax.tree.map(zeros, example),
+        insert_step=jnp.zeros((num_lanes, capacity_per_lane), jnp.int32),
+        pos=jnp.zeros((), jnp.int32),
+        size=jnp.zeros((), jnp.int32),
+    )
+
+
+def add(state: BufferState, transition: dict[str, Any], update_count: Array) -> BufferState:
+    """Write one step of every lane at the write head and stamp it with ``update_count``.
+
+    ``transition`` holds arrays with a leading lane axis ``[num_lanes, ...]`` matching ``init``.
+    """
+    chex.assert_trees_all_equal_structs(transition, state.data)
+
+    def write(store, x):
+        x = jnp.asarray(x, store.dtype)
+        chex.assert_shape(x, (store.shape[0],) + store.shape[2:])
+        return jax.lax.dynamic_update_index_in_dim(store, x, state.pos, axis=1)
+
+    data = jax.tree.map(write, state.data, transition)
+    stamp = jnp.full((state.num_lanes,), update_count, jnp.int32)
+    insert_step = jax.lax.dynamic_update_index_in_dim(state.insert_step, stamp, state.pos, axis=1)
+    capacity = state.capacity
+    return state.replace(
+        data=data,
+        insert_step=insert_step,
+        pos=(state.pos + 1) % capacity,
+        size=jnp.minimum(state.size + 1, capacity),
+    )
+
+
+def sample(
+    state: BufferState,
+    key: Array,
+    batch_size: int,
+    window: int,
+    update_count: Array,
+    n_max: Array | int | None = None,
+    decay: Array | float | None = None,
+) -> Window:
+    """Draw ``batch_size`` windows of ``window`` steps, start slots uniform over written data.
+
+    A window starting at slot ``t`` of lane ``l`` covers slots ``t, t+1, ... (mod capacity)``.
+    Step ``k`` is valid when it lies before the write head (never unwritten or overwritten data)
+    and no episode ended (terminated or truncated) at a step before ``k``.  A terminal step is
+    valid and ends the window with a zero discount; a truncated step is valid and ends the window,
+    and its ``next_obs`` is the final observation of that episode, the one to bootstrap from.
+
+    With ``n_max`` and ``decay`` given, ``Window.n`` is the effective n of each sample,
+    ``min(adaptive_n(policy_age, n_max, decay), max_n)`` (paper Algorithm 1 with the episode end
+    and the write head clipped in); a fixed n is ``decay = inf``.  Call only once ``size >= 1``.
+    """
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    key_lane, key_age = jax.random.split(key)
+    lane = jax.random.randint(key_lane, (batch_size,), 0, state.num_lanes)
+    # Age index 0 is the oldest written slot, size - 1 the newest.
+    age_index = jax.random.randint(key_age, (batch_size,), 0, jnp.maximum(state.size, 1))
+    oldest = (state.pos - state.size) % state.capacity
+    start = (oldest + age_index) % state.capacity
+    offsets = jnp.arange(window, dtype=jnp.int32)
+    slot = (start[:, None] + offsets[None, :]) % state.capacity
+    lane_b = lane[:, None]
+
+    def field(name):
+        return state.data[name][lane_b, slot].astype(jnp.float32)
+
+    reward, terminated, truncated = field("reward"), field("terminated"), field("truncated")
+    ended = jnp.maximum(terminated, truncated)
+    ended_before = (jnp.cumsum(ended, axis=1) - ended) > 0
+    behind_head = offsets[None, :] < (state.size - age_index)[:, None]
+    valid = behind_head & ~ended_before
+    max_n = jnp.sum(valid, axis=1).astype(jnp.int32)
+    policy_age = (jnp.asarray(update_count, jnp.int32) - state.insert_step[lane, start]).astype(
+        jnp.int32
+    )
+    if n_max is not None:
+        chosen = targets_lib.adaptive_n(policy_age, n_max, jnp.inf if decay is None else decay)
+        n = targets_lib.clip_n(chosen, max_n)
+    else:
+        n = max_n
+    return Window(
+        lane=lane,
+        slot=slot,
+        reward=reward,
+        terminated=terminated,
+        truncated=truncated,
+        valid=valid,
+        max_n=max_n,
+        policy_age=policy_age,
+        n=n,
+    )
+
+
+def gather(state: BufferState, win: Window, name: str, k: Array | int = 0) -> Any:
+    """Field ``name`` at step ``k`` ([B] ints or a scalar) of each window: ``[B, ...]``."""
+    k = jnp.broadcast_to(jnp.asarray(k, jnp.int32), win.lane.shape)
+    slot = jnp.take_along_axis(win.slot, k[:, None], axis=1)[:, 0]
+    return jax.tree.map(lambda x: x[win.lane, slot], state.data[name])
+
+
+def gather_bootstrap(state: BufferState, win: Window, name: str = "next_obs") -> Any:
+    """``next_obs`` at step ``n - 1``: the observation ``s_{t+n}`` to bootstrap from, ``[B, ...]``."""
+    return gather(state, win, name, win.n - 1)
+
+
+def gather_window(state: BufferState, win: Window, name: str) -> Any:
+    """Field ``name`` over the whole window, ``[B, T, ...]`` (Retrace needs obs and actions)."""
+    return jax.tree.map(lambda x: x[win.lane[:, None], win.slot], state.data[name])
+
+
+def discounts(win: Window, gamma: float | Array) -> Array:
+    """[B, T] per-step discounts ``gamma * (1 - terminated)`` for :func:`targets.nstep_return`."""
+    return gamma * (1.0 - win.terminated)

@@ -1,0 +1,205 @@
+"""The ``anstep`` command: one entry point, one vocabulary of flags, generated from the configs.
+
+    anstep dqn --env Breakout-MinAtar --target adaptive --seeds 8 --steps 5000000 --out runs/x
+    anstep sac --env halfcheetah --target nstep --n 4 --seeds 4 --out runs/y
+    anstep demo                      # adaptive vs fixed n, DQN on CartPole, a few CPU minutes
+    anstep plot runs/x runs/y --png curves.png
+    anstep compare runs/x runs/y
+
+Exit codes: 0 success, 2 bad input (one line, nothing compiled or written), 3 non-finite training
+(the last good checkpoint is kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import math
+import sys
+from pathlib import Path
+
+from anstep_jax.config import ConfigError, from_dict, load_file
+
+# subcommand -> (module, config class name, one-line help)
+AGENTS = {
+    "dqn": ("anstep_jax.agents.dqn", "DQNConfig", "DQN on gymnax (MinAtar, CartPole) with fixed/adaptive/Retrace targets"),
+    "sac": ("anstep_jax.agents.sac", "SACConfig", "SAC on MJX (brax) tasks and gymnax Pendulum"),
+    "tabular": ("anstep_jax.agents.tabular", "TabularConfig", "tabular Q-learning with replay on discretised Pendulum"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit code 2
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _parse_float(text: str) -> float:
+    if text.lower() in ("inf", "infinity"):
+        return math.inf
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def _parse_int(text: str) -> int:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not v.is_integer():
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}")
+    return int(v)
+
+
+def add_config_flags(parser: argparse.ArgumentParser, cls) -> None:
+    """One ``--flag`` per dataclass field, help and default taken from the field."""
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        helptext = f.metadata.get("help", "")
+        default = f.default
+        kw = dict(dest=f.name, default=argparse.SUPPRESS, help=f"{helptext} (default: {default!r})")
+        if isinstance(default, bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
+        elif isinstance(default, int):
+            parser.add_argument(flag, type=_parse_int, metavar="INT", **kw)
+        elif isinstance(default, float):
+            parser.add_argument(flag, type=_parse_float, metavar="X", **kw)
+        else:
+            choices = f.metadata.get("choices")
+            parser.add_argument(flag, type=str, choices=choices, metavar=None if choices else "STR", **kw)
+
+
+def config_from_args(cls, args: argparse.Namespace):
+    """Defaults <- ``--config FILE`` <- flags given on the command line."""
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if hasattr(args, f.name)}
+    values = {}
+    if given.get("config"):
+        values.update(load_file(given["config"]))
+    values.update(given)
+    return from_dict(cls, values)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="anstep", description="Adaptive n-step bootstrapping with off-policy "
+                     "data: jitted JAX trainers, kernels and the paper's analysis.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, (module, cls_name, helptext) in AGENTS.items():
+        p = sub.add_parser(name, help=helptext, description=helptext,
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        try:
+            cls = getattr(importlib.import_module(module), cls_name)
+        except (ImportError, AttributeError) as e:  # an agent still being built
+            p.set_defaults(_unavailable=f"{name} is not available: {e}")
+            continue
+        add_config_flags(p, cls)
+        p.set_defaults(_agent=name)
+
+    demo = sub.add_parser("demo", help="adaptive vs fixed n on DQN CartPole-v1, a few seeds (CPU minutes)")
+    demo.add_argument("--out", default="runs/demo", help="run directory (default: runs/demo)")
+    demo.add_argument("--seeds", type=_parse_int, default=4, help="seeds per variant (default: 4)")
+    demo.add_argument("--steps", type=_parse_int, default=150_000, help="env steps per seed (default: 150000)")
+    demo.add_argument("--overwrite", action="store_true", help="replace an existing demo run")
+    demo.add_argument("--resume", action="store_true", help="continue an interrupted demo run")
+
+    plot = sub.add_parser("plot", help="learning curves of several runs into one PNG")
+    plot.add_argument("runs", nargs="+", help="run directories")
+    plot.add_argument("--png", default="curves.png", help="output PNG (default: curves.png)")
+    plot.add_argument("--title", default="", help="figure title")
+
+    compare = sub.add_parser("compare", help="final-return table of several runs")
+    compare.add_argument("runs", nargs="+", help="run directories")
+    return parser
+
+
+def _check_runs(dirs):
+    for d in dirs:
+        if not (Path(d) / "metrics.csv").is_file():
+            raise ConfigError(f"{d} is not a run directory (no metrics.csv)")
+
+
+def _agent_main(name: str, args) -> int:
+    from anstep_jax import run as run_lib
+
+    module, cls_name, _ = AGENTS[name]
+    mod = importlib.import_module(module)
+    config = config_from_args(getattr(mod, cls_name), args)
+    if not config.out:
+        raise ConfigError("--out DIR is required (where config, metrics, checkpoints go)")
+    summary = run_lib.run(name, config, mod.make_trainer)
+    _print_final(summary)
+    return 0
+
+
+def _print_final(summary) -> None:
+    import numpy as np
+
+    print("| variant | seeds | env steps | final eval return (mean +- std) |")
+    print("|---|---|---|---|")
+    for label, finals in summary["final_return_by_variant"].items():
+        a = np.asarray(finals, float)
+        print(f"| {label} | {len(a)} | {summary['env_steps']} | {a.mean():.1f} +- {a.std():.1f} |")
+    print(f"wall {summary['wall_s']:.0f} s, {summary['sps'] or 0:,.0f} env steps/s over all seeds")
+
+
+def _demo_main(args) -> int:
+    from anstep_jax import run as run_lib
+    from anstep_jax.agents import dqn
+    from anstep_jax.agents.common import target_params
+
+    config = dqn.DQNConfig(env="CartPole-v1", target="adaptive", seeds=args.seeds, steps=args.steps,
+                           eval_every=max(10, args.steps // 10), learning_starts=5_000, out=args.out,
+                           overwrite=args.overwrite, resume=args.resume)
+    config.validate()
+    variants = []
+    for label, kw in (("adaptive(n_max=8,d=0.25 buffer)", dict(target="adaptive")),
+                      ("n=3", dict(target="nstep", n=3)), ("n=1", dict(target="nstep", n=1))):
+        c = dataclasses.replace(config, **kw)
+        variants.append(run_lib.Variant(label, target_params(c, c.buffer_size, c.updates_per_iter)))
+    summary = run_lib.run("dqn", config, dqn.make_trainer, variants=variants, window=config.n_max)
+    _print_final(summary)
+    print(f"learning curves: {Path(args.out) / 'curve.png'}")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command is None:
+            parser.print_help()
+            return 2
+        if getattr(args, "_unavailable", None):
+            raise ConfigError(args._unavailable)
+        if getattr(args, "_agent", None):
+            return _agent_main(args._agent, args)
+        if args.command == "demo":
+            return _demo_main(args)
+        if args.command == "plot":
+            from anstep_jax import plotting
+
+            _check_runs(args.runs)
+            print(plotting.plot_curves(args.runs, args.png, title=args.title))
+            return 0
+        if args.command == "compare":
+            from anstep_jax import plotting
+
+            _check_runs(args.runs)
+            print(plotting.format_table(plotting.final_table(args.runs)))
+            return 0
+    except ConfigError as e:
+        print(f"anstep: error: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:  # noqa: BLE001
+        from anstep_jax.run import NonFiniteError
+
+        if isinstance(e, NonFiniteError):
+            print(f"anstep: error: {e}", file=sys.stderr)
+            return 3
+        raise
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,128 @@
+"""One small environment adapter over gymnax and brax-on-MJX.
+
+Every adapter exposes the same pure, single-environment functions (vectorise with ``jax.vmap``):
+
+* ``reset(key) -> (obs, state)``
+* ``step(key, state, action) -> (state, EnvStep)``, auto-resetting: ``EnvStep.obs`` is the first
+  observation of a fresh episode when this step ended one, and ``EnvStep.final_obs`` is always the
+  true ``s_{t+1}`` (the final observation of the episode that ended), which is what a truncated
+  step bootstraps from.  ``terminated`` (a true terminal: no bootstrap) and ``truncated`` (a time
+  limit: bootstrap from ``final_obs``) are separate.
+
+gymnax 1.0 returns six values from ``env.step`` and the final observation in
+``info["final_observation"]``; brax environments are wrapped in :mod:`anstep_jax.envs_brax`.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from anstep_jax.config import ConfigError
+
+MINATAR = (
+    "Breakout-MinAtar",
+    "Asterix-MinAtar",
+    "Freeway-MinAtar",
+    "SpaceInvaders-MinAtar",
+    "Seaquest-MinAtar",
+)
+GYMNAX_DISCRETE = MINATAR + ("CartPole-v1", "Acrobot-v1", "MountainCar-v0")
+GYMNAX_CONTINUOUS = ("Pendulum-v1", "MountainCarContinuous-v0")
+BRAX_ENVS = ("halfcheetah", "hopper", "walker2d", "ant", "humanoid", "swimmer", "reacher",
+             "pusher", "inverted_pendulum", "inverted_double_pendulum")
+
+
+@struct.dataclass
+class EnvStep:
+    obs: jax.Array  # observation to act on next (first obs of a new episode after an end)
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    final_obs: jax.Array  # the true s_{t+1} of this transition
+
+
+@dataclass(frozen=True)
+class Env:
+    """A single-environment adapter (static Python object; its functions are pure)."""
+
+    name: str
+    obs_shape: tuple[int, ...]
+    discrete: bool
+    num_actions: int  # discrete: number of actions; continuous: action dimension
+    action_low: float
+    action_high: float
+    max_episode_steps: int
+    reset: Callable[[jax.Array], tuple[jax.Array, Any]]
+    step: Callable[[jax.Array, Any, jax.Array], tuple[Any, EnvStep]]
+    obs_storage_dtype: Any = jnp.float32  # dtype observations are kept in replay
+    family: str = "gymnax"
+
+
+def _gymnax_env(name: str) -> Env:
+    import gymnax
+
+    env, params = gymnax.make(name)
+
+    def reset(key):
+        return env.reset(key, params)
+
+    def step(key, state, action):
+        obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
+        terminated = jnp.asarray(terminated, jnp.bool_)
+        truncated = jnp.logical_and(jnp.asarray(truncated, jnp.bool_), ~terminated)
+        return state, EnvStep(
+            obs=obs,
+            reward=jnp.asarray(reward, jnp.float32),
+            terminated=terminated,
+            truncated=truncated,
+            final_obs=info["final_observation"],
+        )
+
+    obs, _ = reset(jax.random.PRNGKey(0))
+    space = env.action_space(params)
+    discrete = name in GYMNAX_DISCRETE
+    return Env(
+        name=name,
+        obs_shape=tuple(obs.shape),
+        discrete=discrete,
+        num_actions=int(space.n) if discrete else int(space.shape[0]),
+        action_low=0.0 if discrete else float(jnp.min(space.low)),
+        action_high=0.0 if discrete else float(jnp.max(space.high)),
+        max_episode_steps=int(params.max_steps_in_episode),
+        reset=reset,
+        step=step,
+        # MinAtar observations are 0/1 planes: keep them as bytes in replay (4x less memory).
+        obs_storage_dtype=jnp.bool_ if name in MINATAR else jnp.float32,
+        family="gymnax",
+    )
+
+
+KNOWN_ENVS = GYMNAX_DISCRETE + GYMNAX_CONTINUOUS + BRAX_ENVS
+
+
+def check_env_name(name: str, discrete: bool | None = None) -> None:
+    """Raise ConfigError for an unknown env (or one of the wrong action kind) before compiling."""
+    if name not in KNOWN_ENVS:
+        raise ConfigError(f"unknown env {name!r}; choose one of: {', '.join(KNOWN_ENVS)}")
+    if discrete is True and name not in GYMNAX_DISCRETE:
+        raise ConfigError(f"env {name!r} has continuous actions; DQN needs one of: "
+                          f"{', '.join(GYMNAX_DISCRETE)}")
+    if discrete is False and name in GYMNAX_DISCRETE:
+        raise ConfigError(f"env {name!r} has discrete actions; use `anstep dqn` or a continuous env")
+
+
+@functools.lru_cache(maxsize=None)
+def make_env(name: str, **kwargs) -> Env:
+    """Build the adapter for ``name`` (gymnax id or brax MJX task)."""
+    check_env_name(name)
+    if name in BRAX_ENVS:
+        from anstep_jax import envs_brax
+
+        return envs_brax.make(name, **kwargs)
+    return _gymnax_env(name)

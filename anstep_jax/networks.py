@@ -1,0 +1,97 @@
+"""Flax modules for the agents: Q networks for DQN, actor and twin critics for SAC."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+class MLP(nn.Module):
+    hidden: Sequence[int] = (256, 256)
+    out: int = 1
+    activation: str = "relu"
+
+    @nn.compact
+    def __call__(self, x):
+        act = getattr(nn, self.activation)
+        for h in self.hidden:
+            x = act(nn.Dense(h)(x))
+        return nn.Dense(self.out)(x)
+
+
+class QNetworkMLP(nn.Module):
+    """Q(s, .) for flat observations (CartPole, Acrobot): an MLP."""
+
+    num_actions: int
+    hidden: Sequence[int] = (120, 84)
+
+    @nn.compact
+    def __call__(self, obs):
+        return MLP(hidden=self.hidden, out=self.num_actions)(obs.astype(jnp.float32))
+
+
+class QNetworkMinAtar(nn.Module):
+    """MinAtar Q network of Young & Tian (2019): one 3x3 conv with 16 filters, then 128 units."""
+
+    num_actions: int
+    filters: int = 16
+    hidden: int = 128
+
+    @nn.compact
+    def __call__(self, obs):
+        x = obs.astype(jnp.float32)
+        lead = x.shape[:-3]
+        x = x.reshape((-1,) + x.shape[-3:])
+        x = nn.relu(nn.Conv(self.filters, (3, 3), strides=1, padding="VALID")(x))
+        x = x.reshape(x.shape[0], -1)
+        x = nn.relu(nn.Dense(self.hidden)(x))
+        x = nn.Dense(self.num_actions)(x)
+        return x.reshape(lead + (self.num_actions,))
+
+
+def make_q_network(env) -> nn.Module:
+    """The Q network matching an env adapter's observation shape."""
+    if len(env.obs_shape) == 3:
+        return QNetworkMinAtar(num_actions=env.num_actions)
+    return QNetworkMLP(num_actions=env.num_actions)
+
+
+def flatten_obs(obs: jax.Array, obs_ndim: int) -> jax.Array:
+    """Merge the trailing ``obs_ndim`` observation axes into one feature axis."""
+    return obs.reshape(obs.shape[: obs.ndim - obs_ndim] + (-1,))
+
+
+# ------------------------------------------------------------------------------------------ SAC
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+class TanhGaussianActor(nn.Module):
+    """SAC policy head (Haarnoja et al. 2018): ``mean, log_std`` of a Gaussian over the pre-tanh
+    action ``u``; the action is ``a = tanh(u)`` in ``[-1, 1]^d``.  ``log_std`` is squashed smoothly
+    into ``[LOG_STD_MIN, LOG_STD_MAX]``.  Inputs are (already normalised) flat observations."""
+
+    action_dim: int
+    hidden: Sequence[int] = (256, 256)
+
+    @nn.compact
+    def __call__(self, obs):
+        x = MLP(hidden=self.hidden, out=2 * self.action_dim)(obs.astype(jnp.float32))
+        mean, raw = jnp.split(x, 2, axis=-1)
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1.0)
+        return mean, log_std
+
+
+class TwinQNetwork(nn.Module):
+    """Two independent critics ``Q_i(s, a)``, ``i = 1, 2``; returns ``[..., 2]``."""
+
+    hidden: Sequence[int] = (256, 256)
+    num_critics: int = 2
+
+    @nn.compact
+    def __call__(self, obs, action):
+        x = jnp.concatenate([obs.astype(jnp.float32), action.astype(jnp.float32)], axis=-1)
+        qs = [MLP(hidden=self.hidden, out=1, name=f"q{i}")(x)[..., 0] for i in range(self.num_critics)]
+        return jnp.stack(qs, axis=-1)

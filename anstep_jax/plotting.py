@@ -1,0 +1,100 @@
+"""Learning curves and final-return tables from run directories (``metrics.csv``)."""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+
+def read_curves(run_dir: Path | str) -> dict[str, dict[int, dict[int, float]]]:
+    """``{variant: {seed: {env_steps: eval_return}}}`` from one run's metrics.csv."""
+    out: dict[str, dict[int, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
+    with (Path(run_dir) / "metrics.csv").open() as fh:
+        for row in csv.DictReader(fh):
+            out[row["variant"]][int(row["seed"])][int(row["env_steps"])] = float(row["eval_return"])
+    return out
+
+
+def bootstrap_ci(values: np.ndarray, axis: int = 0, reps: int = 1000, level: float = 0.95,
+                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Percentile bootstrap interval of the mean over ``axis`` (seeds)."""
+    values = np.asarray(values, np.float64)
+    rng = np.random.default_rng(seed)
+    n = values.shape[axis]
+    idx = rng.integers(0, n, size=(reps, n))
+    means = np.take(values, idx, axis=axis).mean(axis=axis + 1)
+    lo, hi = np.percentile(means, [100 * (1 - level) / 2, 100 * (1 + level) / 2], axis=0)
+    return lo, hi
+
+
+def curve_arrays(seed_curves: dict[int, dict[int, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Steps common to all seeds and the [seeds, steps] return matrix."""
+    steps = sorted(set.intersection(*(set(c) for c in seed_curves.values())))
+    mat = np.array([[seed_curves[s][t] for t in steps] for s in sorted(seed_curves)])
+    return np.array(steps), mat
+
+
+def plot_curves(run_dirs, png_path, title: str = "") -> Path:
+    """Mean eval return and 95% bootstrap band over seeds for every (run, variant)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    multi = len(run_dirs) > 1
+    for run_dir in run_dirs:
+        for variant, seeds in read_curves(run_dir).items():
+            steps, mat = curve_arrays(seeds)
+            if len(steps) == 0:
+                continue
+            mean = mat.mean(axis=0)
+            lo, hi = bootstrap_ci(mat) if mat.shape[0] > 1 else (mean, mean)
+            label = f"{Path(run_dir).name}: {variant}" if multi else variant
+            (line,) = ax.plot(steps, mean, label=f"{label} ({mat.shape[0]} seeds)")
+            ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("environment steps per seed")
+    ax.set_ylabel("evaluation return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    png_path = Path(png_path)
+    fig.savefig(png_path)
+    plt.close(fig)
+    return png_path
+
+
+def final_table(run_dirs) -> list[dict]:
+    """One row per (run, variant): final eval return mean, 95% CI, IQM, area under the curve."""
+    rows = []
+    for run_dir in run_dirs:
+        for variant, seeds in read_curves(run_dir).items():
+            steps, mat = curve_arrays(seeds)
+            if len(steps) == 0:
+                continue
+            final = mat[:, -1]
+            lo, hi = bootstrap_ci(final[:, None])
+            q25, q75 = np.percentile(final, [25, 75])
+            iqm = final[(final >= q25) & (final <= q75)].mean()
+            auc = np.trapezoid(mat.mean(axis=0), steps) / max(steps[-1] - steps[0], 1) if len(steps) > 1 else float(final.mean())
+            rows.append(dict(run=str(run_dir), variant=variant, seeds=mat.shape[0],
+                             env_steps=int(steps[-1]), final_mean=float(final.mean()),
+                             ci_low=float(lo[0]), ci_high=float(hi[0]), iqm=float(iqm),
+                             auc=float(auc)))
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    head = "| run | variant | seeds | env steps | final return (mean) | 95% CI | IQM | mean over curve |"
+    sep = "|---|---|---|---|---|---|---|---|"
+    lines = [head, sep]
+    for r in rows:
+        lines.append(
+            f"| {Path(r['run']).name} | {r['variant']} | {r['seeds']} | {r['env_steps']} | "
+            f"{r['final_mean']:.1f} | [{r['ci_low']:.1f}, {r['ci_high']:.1f}] | {r['iqm']:.1f} | {r['auc']:.1f} |"
+        )
+    return "\n".join(lines)

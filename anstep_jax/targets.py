@@ -1,0 +1,135 @@
+"""Variable-n bootstrapped targets computed in one pass: fixed n, adaptive n, Retrace.
+
+Every function here is pure, jittable and vectorised over a batch axis ``B`` with a window axis
+``T`` (the longest n any sample may use).  ``n`` is *data*, never a static argument, so one compiled
+program serves every fixed n, every adaptive ``(n_max, decay)`` and every seed.
+
+Notation follows the paper ("Adaptive N-step Bootstrapping with Off-policy Data"):
+
+* Eq. 1, the n-step return,
+  ``G^n = sum_{k<n} (prod_{j<k} d_j) r_k + (prod_{j<n} d_j) V(s_n)``,
+  with per-step discounts ``d_j = gamma * (1 - terminated_j)``.
+* Eq. 7 / Algorithm 1, the adaptive n from policy age ``p``,
+  ``n(p) = round(n_max * exp(-ln(n_max) * min(1, p / d)))``.
+* Retrace (Munos et al. 2016), the paper's baseline, over the same window with traces
+  ``c_k = lambda * min(1, pi(a_k|s_k) / mu(a_k|s_k))``.
+
+A fixed n is the adaptive rule with ``decay = inf`` (then ``n(p) = n_max`` for every age), which is
+how the trainers share one program between fixed and adaptive targets.
+"""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+
+def adaptive_n(policy_age: Array, n_max: Array | int, decay: Array | float) -> Array:
+    """Adaptive n of paper Eq. 7 / Algorithm 1, elementwise over ``policy_age``.
+
+    ``n = round(n_max * exp(-ln(n_max) * min(1, policy_age / decay)))``, clipped to ``[1, n_max]``.
+    Fresh data (age 0) gets ``n_max``; data at least ``decay`` updates old gets 1.  ``decay`` may be
+    ``inf`` (a fixed n of ``n_max``).  Ages below zero are treated as zero.  Rounding is half to
+    even, like Python's ``round``.
+
+    Args:
+      policy_age: learner updates between acting and now, any shape, int or float.
+      n_max: the largest n (scalar or broadcastable), >= 1.
+      decay: the age ``d`` at which n reaches 1 (scalar or broadcastable), > 0; ``inf`` allowed.
+
+    Returns:
+      int32 array of the broadcast shape, values in ``[1, n_max]``.
+    """
+    age = jnp.maximum(jnp.asarray(policy_age, jnp.float32), 0.0)
+    n_max_f = jnp.asarray(n_max, jnp.float32)
+    frac = jnp.minimum(1.0, age / jnp.asarray(decay, jnp.float32))
+    n = jnp.round(n_max_f * jnp.exp(-jnp.log(n_max_f) * frac))
+    return jnp.clip(n, 1.0, n_max_f).astype(jnp.int32)
+
+
+def nstep_return(rewards: Array, discounts: Array, n: Array, bootstrap: Array) -> Array:
+    """Per-sample n-step return (paper Eq. 1) in one pass over the window.
+
+    ``G_b = sum_{k<n_b} (prod_{j<k} discounts_bj) rewards_bk + (prod_{j<n_b} discounts_bj) bootstrap_b``
+
+    Args:
+      rewards: [B, T] rewards ``r_0 .. r_{T-1}`` of each sample's window.
+      discounts: [B, T] ``gamma * (1 - terminated_j)``.
+      n: [B] int, each in ``[1, T]``: how many rewards to sum before bootstrapping.
+      bootstrap: [B] value of ``s_n`` (``V(s_{t+n})``), already evaluated at each sample's n.
+
+    Returns:
+      [B] float targets.  No Python loop over T; changing ``n`` never recompiles.
+    """
+    chex.assert_rank([rewards, discounts, n, bootstrap], [2, 2, 1, 1])
+    chex.assert_equal_shape([rewards, discounts])
+    chex.assert_equal_shape_prefix([rewards, n, bootstrap], 1)
+    chex.assert_type([rewards, discounts, n, bootstrap], [float, float, int, float])
+    window = rewards.shape[1]
+    in_window = jnp.arange(window)[None, :] < n[:, None]
+    # Discounts past n are replaced by 1 so the inclusive product's last entry is prod_{j<n} d_j.
+    d = jnp.where(in_window, discounts, 1.0)
+    inclusive = jnp.cumprod(d, axis=1)
+    exclusive = jnp.concatenate([jnp.ones_like(inclusive[:, :1]), inclusive[:, :-1]], axis=1)
+    rewards_sum = jnp.sum(jnp.where(in_window, exclusive * rewards, 0.0), axis=1)
+    return rewards_sum + inclusive[:, -1] * bootstrap
+
+
+def retrace_coefficients(log_pi: Array, log_mu: Array, lambda_: float | Array) -> Array:
+    """Retrace traces ``c = lambda * min(1, pi / mu)`` from log-probabilities (Munos et al. 2016)."""
+    return lambda_ * jnp.minimum(1.0, jnp.exp(log_pi - log_mu))
+
+
+def retrace_return(
+    q_taken: Array,
+    v_next: Array,
+    rewards: Array,
+    discounts: Array,
+    traces: Array,
+    n: Array,
+) -> Array:
+    """Retrace target for the first state-action pair of each window, truncated at ``n``.
+
+    Recursion (Munos et al. 2016, as in ``rlax.general_off_policy_returns_from_q_and_v``):
+    ``G_k = r_k + d_k (V(s_{k+1}) - c_{k+1} Q(s_{k+1}, a_{k+1}) + c_{k+1} G_{k+1})``, with
+    ``G_{n-1} = r_{n-1} + d_{n-1} V(s_n)``.  Unrolled, in one pass:
+    ``G_0 = Q(s_0, a_0) + sum_{k<n} (prod_{j<k} d_j c_{j+1}) delta_k``,
+    ``delta_k = r_k + d_k V(s_{k+1}) - Q(s_k, a_k)``.  ``Q(s_0, a_0)`` cancels, so
+    ``q_taken[:, 0]`` and ``traces[:, 0]`` do not matter.
+
+    Args:
+      q_taken: [B, T] target-network ``Q(s_k, a_k)`` of the stored actions.
+      v_next: [B, T] ``V(s_{k+1}) = E_{a ~ pi} Q(s_{k+1}, a)`` (for SAC including ``-alpha log pi``).
+      rewards: [B, T].
+      discounts: [B, T] ``gamma * (1 - terminated_k)``.
+      traces: [B, T] ``c_k = lambda * min(1, pi(a_k|s_k) / mu(a_k|s_k))``.
+      n: [B] int in ``[1, T]``: trace length (the episode end and the write head clipped in).
+
+    Returns:
+      [B] Retrace targets ``G_0``.  Cost: Q and pi at every step of the window (O(T) network
+      evaluations per sample), against O(1) for :func:`nstep_return`.
+    """
+    chex.assert_rank([q_taken, v_next, rewards, discounts, traces, n], [2, 2, 2, 2, 2, 1])
+    chex.assert_equal_shape([q_taken, v_next, rewards, discounts, traces])
+    chex.assert_type([q_taken, v_next, rewards, discounts, traces, n], [float] * 5 + [int])
+    window = rewards.shape[1]
+    in_window = jnp.arange(window)[None, :] < n[:, None]
+    delta = rewards + discounts * v_next - q_taken
+    # weight_k = prod_{j<k} d_j c_{j+1}; step factor f_j = d_j * c_{j+1}.
+    step = discounts[:, :-1] * traces[:, 1:]
+    weight = jnp.concatenate(
+        [jnp.ones_like(rewards[:, :1]), jnp.cumprod(step, axis=1)], axis=1
+    )
+    return q_taken[:, 0] + jnp.sum(jnp.where(in_window, weight * delta, 0.0), axis=1)
+
+
+def clip_n(n: Array, max_n: Array) -> Array:
+    """Effective n: the chosen n clipped to the steps the window really has (``max_n``).
+
+    ``max_n`` counts steps up to and including the first episode end and before the write head
+    (see :func:`anstep_jax.buffer.sample`).  Both are int arrays of the same shape.
+    """
+    return jnp.maximum(jnp.minimum(n, max_n), 1).astype(jnp.int32)
