@@ -160,7 +160,11 @@ def sample(
     key_lane, key_age = jax.random.split(key)
     lane = jax.random.randint(key_lane, (batch_size,), 0, state.num_lanes)
     # Age index 0 is the oldest written slot, size - 1 the newest.
-    age_index = jax.random.randint(key_age, (batch_size,), 0, jnp.maximum(state.size, 1))
+    # floor(u * size) rather than randint with a traced bound: the same distribution (up to
+    # float32 resolution, 2^-24 per slot) and far cheaper to compile.
+    size = jnp.maximum(state.size, 1)
+    u = jax.random.uniform(key_age, (batch_size,))
+    age_index = jnp.minimum((u * size.astype(jnp.float32)).astype(jnp.int32), size - 1)
     oldest = (state.pos - state.size) % state.capacity
     start = (oldest + age_index) % state.capacity
     offsets = jnp.arange(window, dtype=jnp.int32)

@@ -7,15 +7,23 @@
     anstep compare runs/x runs/y
 
 Exit codes: 0 success, 2 bad input (one line, nothing compiled or written), 3 non-finite training
-(the last good checkpoint is kept).
+(the last good checkpoint is kept), 130 interrupted (Ctrl-C / SIGTERM; resume with --resume).
+
+Startup stays light: only the chosen subcommand's agent module is imported (``anstep --help`` and
+``anstep plot`` import no agent), and the "Failed to import warp" lines that mujoco's MJX prints
+when importing brax are swallowed.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import importlib
+import io
 import math
+import re
+import signal
 import sys
 from pathlib import Path
 
@@ -81,34 +89,68 @@ def config_from_args(cls, args: argparse.Namespace):
     return from_dict(cls, values)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="anstep", description="Adaptive n-step bootstrapping with off-policy "
-                     "data: jitted JAX trainers, kernels and the paper's analysis.")
+_NOISE = re.compile(r"^Failed to import (warp|mujoco_warp)\b")
+
+
+def import_agent(name: str):
+    """Import an agent module, dropping the warp import noise that mujoco.mjx prints on stdout."""
+    module = AGENTS[name][0]
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buf):
+            return importlib.import_module(module)
+    finally:
+        for line in buf.getvalue().splitlines():
+            if not _NOISE.match(line):
+                print(line)
+
+
+def _command_of(argv) -> str | None:
+    """The subcommand named in ``argv`` (the top-level parser has no options besides -h)."""
+    for tok in argv:
+        if tok == "--":
+            return None
+        if not tok.startswith("-"):
+            return tok
+    return None
+
+
+def build_parser(load: str | None = "all") -> argparse.ArgumentParser:
+    """The ``anstep`` parser.  ``load`` names the agent subcommand whose config flags are built
+    (importing its module); ``"all"`` builds every one, ``None`` none (top-level help)."""
+    parser = _Parser(prog="anstep", allow_abbrev=False, description="Adaptive n-step bootstrapping "
+                     "with off-policy data: jitted JAX trainers, kernels and the paper's analysis.",
+                     epilog="exit codes: 0 ok, 2 bad input, 3 non-finite training, 130 interrupted. "
+                     "`anstep COMMAND --help` lists a command's flags and defaults.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name, (module, cls_name, helptext) in AGENTS.items():
-        p = sub.add_parser(name, help=helptext, description=helptext,
+    for name, (_, cls_name, helptext) in AGENTS.items():
+        p = sub.add_parser(name, help=helptext, description=helptext, allow_abbrev=False,
                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        if load not in ("all", name):
+            continue  # flags are built only for the subcommand being run
         try:
-            cls = getattr(importlib.import_module(module), cls_name)
+            cls = getattr(import_agent(name), cls_name)
         except (ImportError, AttributeError) as e:  # an agent still being built
             p.set_defaults(_unavailable=f"{name} is not available: {e}")
             continue
         add_config_flags(p, cls)
         p.set_defaults(_agent=name)
 
-    demo = sub.add_parser("demo", help="adaptive vs fixed n on DQN CartPole-v1, a few seeds (CPU minutes)")
+    demo = sub.add_parser("demo", allow_abbrev=False,
+                          help="adaptive vs fixed n on DQN CartPole-v1, a few seeds (CPU minutes)")
     demo.add_argument("--out", default="runs/demo", help="run directory (default: runs/demo)")
     demo.add_argument("--seeds", type=_parse_int, default=4, help="seeds per variant (default: 4)")
     demo.add_argument("--steps", type=_parse_int, default=150_000, help="env steps per seed (default: 150000)")
     demo.add_argument("--overwrite", action="store_true", help="replace an existing demo run")
     demo.add_argument("--resume", action="store_true", help="continue an interrupted demo run")
 
-    plot = sub.add_parser("plot", help="learning curves of several runs into one PNG")
+    plot = sub.add_parser("plot", allow_abbrev=False,
+                          help="learning curves of several runs into one PNG (mean, 95%% bootstrap band over seeds)")
     plot.add_argument("runs", nargs="+", help="run directories")
     plot.add_argument("--png", default="curves.png", help="output PNG (default: curves.png)")
     plot.add_argument("--title", default="", help="figure title")
 
-    compare = sub.add_parser("compare", help="final-return table of several runs")
+    compare = sub.add_parser("compare", allow_abbrev=False, help="final-return table of several runs")
     compare.add_argument("runs", nargs="+", help="run directories")
     return parser
 
@@ -122,8 +164,8 @@ def _check_runs(dirs):
 def _agent_main(name: str, args) -> int:
     from anstep_jax import run as run_lib
 
-    module, cls_name, _ = AGENTS[name]
-    mod = importlib.import_module(module)
+    _, cls_name, _ = AGENTS[name]
+    mod = import_agent(name)
     config = config_from_args(getattr(mod, cls_name), args)
     if not config.out:
         raise ConfigError("--out DIR is required (where config, metrics, checkpoints go)")
@@ -163,8 +205,14 @@ def _demo_main(args) -> int:
     return 0
 
 
+def _sigterm(signum, frame):  # a polite kill: stop like Ctrl-C (summary says interrupted)
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = _command_of(argv)
+    parser = build_parser(load=command if command in AGENTS else None)
     args = parser.parse_args(argv)
     try:
         if args.command is None:
@@ -173,6 +221,8 @@ def main(argv=None) -> int:
         if getattr(args, "_unavailable", None):
             raise ConfigError(args._unavailable)
         if getattr(args, "_agent", None):
+            with contextlib.suppress(ValueError):  # not in the main thread (tests): no handler
+                signal.signal(signal.SIGTERM, _sigterm)
             return _agent_main(args._agent, args)
         if args.command == "demo":
             return _demo_main(args)
@@ -188,9 +238,13 @@ def main(argv=None) -> int:
             _check_runs(args.runs)
             print(plotting.format_table(plotting.final_table(args.runs)))
             return 0
+        raise ConfigError(f"cannot run {args.command!r} from here")
     except ConfigError as e:
         print(f"anstep: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("anstep: interrupted; continue with the same command and --resume", file=sys.stderr)
+        return 130
     except Exception as e:  # noqa: BLE001
         from anstep_jax.run import NonFiniteError
 

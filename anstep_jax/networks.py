@@ -22,15 +22,17 @@ class MLP(nn.Module):
         return nn.Dense(self.out)(x)
 
 
-class QNetworkMLP(nn.Module):
-    """Q(s, .) for flat observations (CartPole, Acrobot): an MLP."""
+class QNetworkFlatMLP(nn.Module):
+    """An MLP on observations flattened over their last ``obs_ndim`` axes."""
 
     num_actions: int
+    obs_ndim: int = 1
     hidden: Sequence[int] = (120, 84)
 
     @nn.compact
     def __call__(self, obs):
-        return MLP(hidden=self.hidden, out=self.num_actions)(obs.astype(jnp.float32))
+        x = flatten_obs(obs.astype(jnp.float32), self.obs_ndim)
+        return MLP(hidden=self.hidden, out=self.num_actions)(x)
 
 
 class QNetworkMinAtar(nn.Module):
@@ -52,11 +54,14 @@ class QNetworkMinAtar(nn.Module):
         return x.reshape(lead + (self.num_actions,))
 
 
-def make_q_network(env) -> nn.Module:
-    """The Q network matching an env adapter's observation shape."""
-    if len(env.obs_shape) == 3:
+def make_q_network(env, kind: str = "auto") -> nn.Module:
+    """The Q network for an env adapter: ``conv`` (MinAtar planes), ``mlp`` (flattened obs), or
+    ``auto`` (conv for image-shaped observations, MLP otherwise)."""
+    if kind == "conv" or (kind == "auto" and len(env.obs_shape) == 3):
+        if len(env.obs_shape) != 3:
+            raise ValueError(f"a conv Q network needs [H, W, C] observations, got {env.obs_shape}")
         return QNetworkMinAtar(num_actions=env.num_actions)
-    return QNetworkMLP(num_actions=env.num_actions)
+    return QNetworkFlatMLP(num_actions=env.num_actions, obs_ndim=len(env.obs_shape))
 
 
 def flatten_obs(obs: jax.Array, obs_ndim: int) -> jax.Array:

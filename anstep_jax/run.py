@@ -2,29 +2,38 @@
 
 A run of ``S`` seeds and ``V`` target variants is one vmapped program over ``S * V`` rows (variants
 differ only in data: fixed n, n_max, decay).  Between jitted chunks (one chunk per evaluation) the
-host appends to ``metrics.csv``, prints progress, checks for non-finite values and saves orbax
-checkpoints of the *whole* training state of every row (parameters, optimiser states, replay buffer
-with its stamps, environment states, RNG keys, counters).
+host appends to ``metrics.csv``, updates the progress line, checks for non-finite values and saves
+orbax checkpoints of the *whole* training state of every row (parameters, target parameters,
+optimiser states, SAC's alpha and its optimiser, the observation normaliser, the replay buffer with
+its stamps, environment states, RNG keys, counters: whatever the agent's state pytree holds).
 
-Layout of ``--out DIR``::
+Layout of ``--out DIR`` (docs/runs.md has the details)::
 
-    config.json      resolved config (every default), variants, library versions
+    config.json      resolved config (every default), variants, library versions, device
     metrics.csv      one row per evaluation point, seed and variant
-    summary.json     final returns per seed, env steps, wall time, steps/s, checkpoint ended on
+    summary.json     status, final returns per seed, env steps, wall time, steps/s, checkpoint ended on
     curve.png        learning curves (mean and 95% bootstrap band over seeds)
-    checkpoints/     orbax CheckpointManager directory (atomic saves, last --keep kept)
+    checkpoints/     orbax CheckpointManager directory; step k = state after k evaluations
+    tb/              TensorBoard event files, one sub-run per (variant, seed) (needs tensorboardX)
+
+Exactness.  Resuming restores the state saved after chunk ``k`` and runs chunk ``k`` next with the
+same compiled chunk function, so on one machine (same jax/jaxlib, same device) a killed-and-resumed
+run ends bit for bit where an uninterrupted run ends.  metrics.csv stores float32 values in their
+shortest round-trip form, so the rows of both runs are identical too (except ``sps``/``wall_s``).
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import importlib.metadata
 import json
 import math
 import os
 import platform
 import shutil
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,14 +47,18 @@ from anstep_jax.agents.common import TargetParams, Trainer, stack_variants
 from anstep_jax.config import ConfigError
 
 RUN_FILES = ("config.json", "metrics.csv", "summary.json", "curve.png")
+RUN_DIRS = ("checkpoints", "tb")
 METRIC_COLUMNS = (
     "chunk", "env_steps", "seed", "variant", "eval_return", "train_return", "mean_n_effective",
     "mean_policy_age", "loss", "q_mean", "updates", "sps", "wall_s",
 )
+TIMING_COLUMNS = ("sps", "wall_s")  # the only columns that differ between identical runs
+# Fields that may change on --resume: they do not change what is computed.
+RESUME_MAY_CHANGE = {"resume", "overwrite", "progress", "out", "config", "keep", "checkpoint_every"}
 
 
 class NonFiniteError(RuntimeError):
-    """Training produced NaN/inf; the last good checkpoint is kept."""
+    """Training produced NaN/inf; the last good checkpoint is kept (CLI exit code 3)."""
 
 
 @dataclass(frozen=True)
@@ -56,24 +69,24 @@ class Variant:
     params: TargetParams
 
 
+# ------------------------------------------------------------------------------------ helpers
 def library_versions() -> dict[str, str]:
+    """Versions from package metadata (no imports: importing brax/mujoco is slow and noisy)."""
     out = {"python": platform.python_version()}
-    for name in ("jax", "jaxlib", "flax", "optax", "chex", "orbax.checkpoint", "gymnax", "brax",
-                 "mujoco", "numpy"):
+    for name in ("jax", "jaxlib", "flax", "optax", "chex", "orbax-checkpoint", "gymnax", "brax",
+                 "mujoco", "mujoco-mjx", "numpy"):
         try:
-            mod = __import__(name, fromlist=["__version__"])
-            out[name] = str(getattr(mod, "__version__", "?"))
-        except Exception:  # noqa: BLE001 - versions are informational
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
             pass
     out["backend"] = jax.default_backend()
     out["devices"] = ", ".join(d.device_kind for d in jax.devices())
+    out["machine"] = platform.machine()
     return out
 
 
 def _json_default(x):
-    if isinstance(x, float) and math.isinf(x):
-        return "inf"
-    if isinstance(x, (np.floating, np.integer)):
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
         return x.item()
     if isinstance(x, np.ndarray):
         return x.tolist()
@@ -97,6 +110,10 @@ def write_json(path: Path, obj: Any) -> None:
     os.replace(tmp, path)
 
 
+def holds_run(path: Path) -> bool:
+    return path.is_dir() and any((path / f).exists() for f in RUN_FILES + RUN_DIRS)
+
+
 def prepare_out_dir(out: str, resume: bool, overwrite: bool) -> Path:
     """Check ``--out`` before anything is compiled or written; raise ConfigError on misuse."""
     if not out:
@@ -104,10 +121,11 @@ def prepare_out_dir(out: str, resume: bool, overwrite: bool) -> Path:
     path = Path(out)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"--out {out} exists and is not a directory")
-    holds_run = path.is_dir() and any((path / f).exists() for f in ("config.json", "checkpoints"))
-    if resume and not holds_run:
-        raise ConfigError(f"--resume: {out} holds no run to resume")
-    if holds_run and not (resume or overwrite):
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other")
+    if resume and not (path / "config.json").is_file():
+        raise ConfigError(f"--resume: {out} holds no run to resume (no config.json)")
+    if holds_run(path) and not (resume or overwrite):
         raise ConfigError(
             f"--out {out} already holds a run; pass --resume to continue it or --overwrite to replace it"
         )
@@ -117,53 +135,211 @@ def prepare_out_dir(out: str, resume: bool, overwrite: bool) -> Path:
 def _clear_run(path: Path) -> None:
     for f in RUN_FILES:
         (path / f).unlink(missing_ok=True)
-    shutil.rmtree(path / "checkpoints", ignore_errors=True)
+    for d in RUN_DIRS:
+        shutil.rmtree(path / d, ignore_errors=True)
 
 
-def _checkpoint_manager(path: Path, keep: int):
+def checkpoint_manager(run_dir: Path | str, keep: int | None = None, read_only: bool = False):
+    """The orbax CheckpointManager of a run directory (step k = state after k evaluations)."""
     import orbax.checkpoint as ocp
 
-    options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True)
-    return ocp.CheckpointManager((path / "checkpoints").absolute(), options=options)
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=keep, create=not read_only, read_only=read_only,
+        # a save killed half-way leaves only a "<step>.orbax-checkpoint-tmp-*" directory, which
+        # never counts as a step; remove such leftovers when a run (re)starts.
+        cleanup_tmp_directories=not read_only,
+        enable_async_checkpointing=False,
+    )
+    return ocp.CheckpointManager((Path(run_dir) / "checkpoints").absolute(), options=options)
 
 
-def _save(manager, chunk_done: int, state) -> None:
+def restore_checkpoint(run_dir: Path | str, step: int | None = None, abstract_state=None):
+    """Restore checkpoint ``step`` (default latest) of a run: ``(state, step)``.
+
+    Without ``abstract_state`` the state comes back as nested dicts of arrays (for inspection and
+    tests); with it (``jax.eval_shape`` of the trainer's init), as the trainer's own pytree.
+    """
     import orbax.checkpoint as ocp
 
-    manager.save(chunk_done, args=ocp.args.StandardSave(state))
-    manager.wait_until_finished()
+    manager = checkpoint_manager(run_dir, read_only=True)
+    try:
+        step = manager.latest_step() if step is None else step
+        if step is None:
+            return None, None
+        args = ocp.args.StandardRestore(abstract_state) if abstract_state is not None else ocp.args.StandardRestore()
+        return manager.restore(step, args=args), int(step)
+    finally:
+        manager.close()
 
 
-def _restore(manager, abstract_state):
-    import orbax.checkpoint as ocp
+def _abstract_with_sharding(abstract):
+    sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), abstract)
 
-    step = manager.latest_step()
-    if step is None:
-        return None, 0
-    state = manager.restore(step, args=ocp.args.StandardRestore(abstract_state))
-    return state, int(step)
+
+def _fmt_value(x) -> Any:
+    """A metric as text that parses back to the same float32/int (shortest round-trip form)."""
+    a = np.asarray(x)
+    if a.dtype.kind == "f":
+        return str(a.astype(np.float32)[()])  # numpy prints the shortest repr that round-trips
+    if a.dtype.kind == "b":
+        return int(a)
+    return a.item()
 
 
 def _read_metrics(path: Path, upto_chunk: int) -> list[dict[str, str]]:
+    """Rows of chunks < ``upto_chunk``; a half-written last line (a kill mid-write) is dropped."""
     f = path / "metrics.csv"
     if not f.exists():
         return []
-    with f.open() as fh:
-        return [row for row in csv.DictReader(fh) if int(row["chunk"]) < upto_chunk]
+    rows = []
+    with f.open(newline="") as fh:
+        for row in csv.DictReader(fh):
+            if any(row.get(c) in (None, "") for c in ("chunk", "seed", "wall_s")):
+                continue
+            try:
+                if int(row["chunk"]) < upto_chunk:
+                    rows.append({k: row[k] for k in METRIC_COLUMNS})
+            except (ValueError, KeyError):
+                continue
+    return rows
 
 
-def _write_metrics(path: Path, rows: list[dict[str, Any]]) -> None:
-    tmp = path / "metrics.csv.tmp"
-    with tmp.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, path / "metrics.csv")
+class _MetricsWriter:
+    """metrics.csv: rewritten atomically once at (re)start, then appended (flushed) per chunk."""
+
+    def __init__(self, path: Path, rows: list[dict]):
+        self.path = path / "metrics.csv"
+        tmp = path / "metrics.csv.tmp"
+        with tmp.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+        os.replace(tmp, self.path)
+        self.fh = self.path.open("a", newline="")
+        self.writer = csv.DictWriter(self.fh, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
+
+    def append(self, rows: list[dict]) -> None:
+        self.writer.writerows(rows)
+        self.fh.flush()
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+class _TensorBoard:
+    """Optional TensorBoard event files (tensorboardX), one sub-run per (variant, seed)."""
+
+    def __init__(self, out: Path, labels: list[tuple[str, int]], purge_step: int | None):
+        self.note = None
+        self.writers = {}
+        try:
+            from tensorboardX import SummaryWriter
+        except ImportError:
+            self.note = "not written: tensorboardX is not installed (pip install 'anstep-jax[tensorboard]')"
+            return
+        for label, seed in labels:
+            safe = "".join(c if c.isalnum() or c in "=.-" else "_" for c in label)
+            self.writers[(label, seed)] = SummaryWriter(
+                logdir=str(out / "tb" / f"{safe}_seed{seed}"), purge_step=purge_step, flush_secs=30)
+
+    def add(self, rows: list[dict]) -> None:
+        for r in rows:
+            w = self.writers.get((r["variant"], r["seed"]))
+            if w is None:
+                continue
+            step = int(r["env_steps"])
+            for k in ("eval_return", "train_return", "mean_n_effective", "mean_policy_age", "loss", "q_mean"):
+                v = float(r[k])
+                if math.isfinite(v):
+                    w.add_scalar(k, v, step)
+
+    def close(self) -> None:
+        for w in self.writers.values():
+            w.close()
 
 
 def _fmt_time(s: float) -> str:
     s = max(0, int(s))
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+class Progress:
+    """The progress line: env steps, steps/s, latest eval return, ETA.
+
+    Fed between jitted chunks (never from inside the program).  On a terminal the line is
+    rewritten in place and a ticker thread refreshes elapsed time and the step estimate about
+    once a second while a chunk runs (the thread only formats a string; XLA releases the GIL);
+    elsewhere (logs, CI) one line is printed per evaluation.  ``host_s`` accumulates the time
+    spent in here, to show what the progress line costs.
+    """
+
+    def __init__(self, name: str, total_steps: int, rows: int, stream=None, live: bool | None = None,
+                 tick_s: float = 1.0):
+        self.name, self.total, self.rows = name, total_steps, rows
+        self.stream = stream or sys.stderr
+        self.live = bool(getattr(self.stream, "isatty", lambda: False)()) if live is None else live
+        self.tick_s = tick_s
+        self.steps, self.rate, self.eval_text = 0, None, "eval -"
+        self.chunk_t0, self.chunk_steps, self.t0 = None, 0, time.time()
+        self.host_s = 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = None
+        if self.live:
+            self._thread = threading.Thread(target=self._tick, daemon=True)
+            self._thread.start()
+
+    def _line(self, now: float) -> str:
+        steps = self.steps
+        if self.chunk_t0 is not None and self.rate:
+            steps = min(self.steps + self.chunk_steps, self.steps + int((now - self.chunk_t0) * self.rate))
+        pct = 100.0 * steps / max(self.total, 1)
+        if self.rate:
+            eta = _fmt_time((self.total - steps) / self.rate)
+            rate = f"{self.rate:,.0f} steps/s per seed x {self.rows}"
+        else:
+            eta, rate = "-", "compiling" if self.chunk_t0 is not None else "-"
+        return (f"[{self.name}] {steps}/{self.total} steps ({pct:.0f}%) | {rate} | {self.eval_text} | "
+                f"elapsed {_fmt_time(now - self.t0)} | ETA {eta}")
+
+    def _write(self, line: str, final: bool = False) -> None:
+        if self.live:
+            self.stream.write("\r\x1b[2K" + line + ("\n" if final else ""))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(self.tick_s):
+            with self._lock:
+                if self.chunk_t0 is not None:
+                    self._write(self._line(time.time()))
+
+    def start_chunk(self, steps: int) -> None:
+        t = time.perf_counter()
+        with self._lock:
+            self.chunk_t0, self.chunk_steps = time.time(), steps
+        self.host_s += time.perf_counter() - t
+
+    def end_chunk(self, steps_done: int, rate: float | None, eval_returns, extra: str = "") -> None:
+        t = time.perf_counter()
+        ev = np.asarray(eval_returns, np.float64)
+        with self._lock:
+            self.steps, self.rate, self.chunk_t0 = steps_done, rate, None
+            self.eval_text = (f"eval {np.mean(ev):.1f} (min {np.min(ev):.1f}, max {np.max(ev):.1f})"
+                              + (f" | {extra}" if extra else ""))
+            self._write(self._line(time.time()), final=not self.live or steps_done >= self.total)
+        self.host_s += time.perf_counter() - t
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            with self._lock:
+                if self.steps < self.total:
+                    self.stream.write("\n")
+                    self.stream.flush()
 
 
 def default_variants(trainer: Trainer, config) -> list[Variant]:
@@ -172,6 +348,27 @@ def default_variants(trainer: Trainer, config) -> list[Variant]:
     return [Variant(label, trainer.variant)]
 
 
+def _check_resume(out: Path, config, resolved) -> dict:
+    try:
+        old = json.loads((out / "config.json").read_text())
+        old_cfg = old["config"]
+    except (OSError, ValueError, KeyError) as e:
+        raise ConfigError(f"--resume: {out}/config.json is unreadable ({e})") from None
+    new_cfg = _clean_for_json(resolved["config"])
+    diff = sorted(k for k in set(old_cfg) | set(new_cfg)
+                  if k not in RESUME_MAY_CHANGE and old_cfg.get(k) != new_cfg.get(k))
+    if old.get("agent") != resolved["agent"]:
+        diff.insert(0, "agent")
+    if diff:
+        shown = ", ".join(f"{k} ({old_cfg.get(k, old.get(k))!r} -> {new_cfg.get(k, resolved.get(k))!r})"
+                          for k in diff[:4])
+        raise ConfigError(f"--resume: config differs from the run in {config.out}: {shown}")
+    if old.get("variants") != _clean_for_json(resolved["variants"]) or old.get("window") != resolved["window"]:
+        raise ConfigError(f"--resume: the target variants differ from the run in {config.out}")
+    return old
+
+
+# ------------------------------------------------------------------------------------ the run
 def run(
     agent_name: str,
     config,
@@ -179,16 +376,22 @@ def run(
     variants: list[Variant] | None = None,
     window: int | None = None,
     log=None,
+    progress_stream=None,
+    progress_live: bool | None = None,
 ) -> dict[str, Any]:
     """Train ``config.seeds`` seeds of every variant in one vmapped program; return the summary.
 
-    Raises ConfigError (before compiling or writing) for bad input and NonFiniteError for NaNs.
+    Raises ConfigError (before compiling or writing anything) for bad input, NonFiniteError when
+    training produces NaN/inf (summary.json says so; the last good checkpoint is kept), and lets
+    KeyboardInterrupt through after recording ``status: interrupted`` (resume with --resume).
     """
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     config.validate()
     out = prepare_out_dir(config.out, config.resume, config.overwrite)
     trainer: Trainer = make_trainer(config, window)
     variants = variants or default_variants(trainer, config)
+    if len({v.label for v in variants}) != len(variants):
+        raise ConfigError("variant labels must be unique")
     num_seeds, num_variants = config.seeds, len(variants)
     rows_n = num_seeds * num_variants
     resolved = dict(
@@ -197,139 +400,179 @@ def run(
         variants=[dict(label=v.label, n_max=int(v.params.n_max), decay=float(v.params.decay))
                   for v in variants],
         window=trainer.window,
+        num_chunks=trainer.num_chunks,
+        steps_per_chunk=trainer.steps_per_chunk,
         versions=library_versions(),
     )
+    resumes = []
     if config.resume:
-        old = json.loads((out / "config.json").read_text())
-        ignore = {"resume", "overwrite", "progress", "out", "config"}
-        diff = sorted(k for k in set(old["config"]) | set(resolved["config"])
-                      if k not in ignore and old["config"].get(k) != _clean_for_json(resolved["config"]).get(k))
-        if diff or old.get("variants") != resolved["variants"]:
-            raise ConfigError(f"--resume: config differs from the run in {config.out} in {', '.join(diff) or 'variants'}")
-    elif config.overwrite:
+        old = _check_resume(out, config, resolved)
+        changed = sorted(k for k in ("jax", "jaxlib", "backend", "devices")
+                         if old.get("versions", {}).get(k) != resolved["versions"].get(k))
+        if changed:
+            log(f"warning: resuming with a different {', '.join(changed)} than the run was started "
+                "with; the result need not match an uninterrupted run bit for bit")
+        try:
+            resumes = json.loads((out / "summary.json").read_text()).get("resumes", [])
+        except (OSError, ValueError):
+            resumes = []
+    # ---- nothing above this line writes anything -------------------------------------------
+    if config.overwrite:
         _clear_run(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not config.resume:
+        write_json(out / "config.json", resolved)  # first: a run dir always has its config
 
     # Row r of the batch is seed r % S of variant r // S.
     keys = jnp.stack([jax.random.PRNGKey(config.seed + r % num_seeds) for r in range(rows_n)])
     batch_variants = stack_variants([variants[r // num_seeds].params for r in range(rows_n)])
+    seed_of = [config.seed + r % num_seeds for r in range(rows_n)]
+    label_of = [variants[r // num_seeds].label for r in range(rows_n)]
     init_fn = jax.jit(jax.vmap(trainer.init))
     chunk_fn = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, 0, None)), donate_argnums=0)
 
-    out.mkdir(parents=True, exist_ok=True)
-    manager = _checkpoint_manager(out, config.keep)
-    start_chunk, rows = 0, []
     t0 = time.time()
+    manager = checkpoint_manager(out, config.keep)
+    start_chunk, rows = 0, []
+    state = None
     if config.resume:
-        abstract = jax.eval_shape(init_fn, keys, batch_variants)
-        state, start_chunk = _restore(manager, abstract)
-        if state is None:
-            state, start_chunk = init_fn(keys, batch_variants), 0
+        import orbax.checkpoint as ocp
+
+        step = manager.latest_step()
+        if step is not None:
+            abstract = _abstract_with_sharding(jax.eval_shape(init_fn, keys, batch_variants))
+            state = manager.restore(step, args=ocp.args.StandardRestore(abstract))
+            start_chunk = int(step)
         rows = _read_metrics(out, start_chunk)
-        log(f"resuming {config.out} after evaluation {start_chunk}/{trainer.num_chunks}")
-    else:
+        resumes.append(dict(from_checkpoint=step, at=time.strftime("%Y-%m-%dT%H:%M:%S")))
+        log(f"resuming {config.out} from checkpoint {step} ({start_chunk}/{trainer.num_chunks} evaluations done)")
+    if state is None:
         state = init_fn(keys, batch_variants)
-    write_json(out / "config.json", resolved)
-    _write_metrics(out, rows)
+    metrics_out = _MetricsWriter(out, rows)
+    tb = _TensorBoard(out, list(zip(label_of, seed_of, strict=True)),
+                      purge_step=start_chunk * trainer.steps_per_chunk + 1 if config.resume else None)
+    progress = None
+    if config.progress:
+        progress = Progress(f"{agent_name} {config.env}", trainer.num_chunks * trainer.steps_per_chunk,
+                            rows_n, stream=progress_stream, live=progress_live)
+        progress.steps = start_chunk * trainer.steps_per_chunk
 
     ckpt_every = config.checkpoint_every or trainer.num_chunks
-    last_saved = start_chunk if start_chunk else None
-    compile_s = None
-    run_t0 = time.time()
-    steps_timed, timed_s = 0, 0.0
-    status = "complete"
-    last = None
-    for chunk in range(start_chunk, trainer.num_chunks):
-        tc = time.time()
-        state, metrics = chunk_fn(state, batch_variants, chunk)
-        metrics = jax.device_get(metrics)
-        dt = time.time() - tc
-        if compile_s is None:
-            compile_s = dt
-        else:
-            steps_timed += trainer.steps_per_chunk
-            timed_s += dt
-        sps = trainer.steps_per_chunk / dt
-        finite = np.asarray(metrics["finite"]).astype(bool)
-        if not finite.all():
-            bad = int(np.argmin(finite))
-            status = "nonfinite"
-            msg = (f"non-finite loss, Q values or parameters at env step "
-                   f"{int(np.asarray(metrics['env_steps'])[bad])} (evaluation {chunk + 1}), seed "
-                   f"{config.seed + bad % num_seeds}, variant {variants[bad // num_seeds].label}; "
-                   f"kept the last good checkpoint ({last_saved})")
-            _finish(out, config, trainer, variants, rows, run_t0, compile_s, steps_timed, timed_s,
-                    last_saved, status, msg)
-            raise NonFiniteError(msg)
-        for r in range(rows_n):
-            rows.append({
-                "chunk": chunk, "seed": config.seed + r % num_seeds, "variant": variants[r // num_seeds].label,
-                **{k: _scalar(metrics[k][r]) for k in METRIC_COLUMNS if k in metrics},
-                "sps": round(sps, 1), "wall_s": round(time.time() - run_t0, 2),
-            })
-        _write_metrics(out, rows)
-        done = chunk + 1
-        if done % ckpt_every == 0 or done == trainer.num_chunks:
-            _save(manager, done, state)
-            last_saved = done
-        last = metrics
-        if config.progress:
-            ev = np.asarray(metrics["eval_return"], np.float64)
-            rate = (steps_timed / timed_s) if timed_s > 0 else sps
-            eta = (trainer.num_chunks - done) * trainer.steps_per_chunk / max(rate, 1e-9)
-            steps_now = int(np.asarray(metrics["env_steps"])[0])
-            log(f"[{agent_name} {config.env}] {steps_now}/{trainer.num_chunks * trainer.steps_per_chunk} "
-                f"steps ({100 * done / trainer.num_chunks:.0f}%) | {rate:,.0f} steps/s per seed x {rows_n} | "
-                f"eval {np.mean(ev):.1f} (min {np.min(ev):.1f}, max {np.max(ev):.1f}) | "
-                f"n_eff {np.mean(metrics['mean_n_effective']):.2f} | ETA {_fmt_time(eta)}")
-    del last
-    manager.close()
-    summary = _finish(out, config, trainer, variants, rows, run_t0, compile_s, steps_timed, timed_s,
-                      last_saved, status, None)
+    last_saved = manager.latest_step()
+    timing = dict(compile_s=None, steps_timed=0, timed_s=0.0, run_t0=time.time())
+    ctx = dict(out=out, config=config, trainer=trainer, variants=variants, timing=timing, tb=tb,
+               progress=progress, resumes=resumes)
+    status, message = "complete", None
+    try:
+        for chunk in range(start_chunk, trainer.num_chunks):
+            if progress:
+                progress.start_chunk(trainer.steps_per_chunk)
+            tc = time.time()
+            state, metrics = chunk_fn(state, batch_variants, chunk)
+            metrics = jax.device_get(metrics)
+            dt = time.time() - tc
+            if timing["compile_s"] is None:
+                timing["compile_s"] = dt
+            else:
+                timing["steps_timed"] += trainer.steps_per_chunk
+                timing["timed_s"] += dt
+            finite = np.asarray(metrics["finite"]).astype(bool).reshape(-1)
+            if not finite.all():
+                bad = [r for r in range(rows_n) if not finite[r]]
+                steps_end = int(np.asarray(metrics["env_steps"])[bad[0]])
+                who = ", ".join(f"seed {seed_of[r]} ({label_of[r]})" for r in bad[:6])
+                message = (f"non-finite loss, Q values or parameters by env step {steps_end} "
+                           f"(evaluation {chunk + 1}, env steps {steps_end - trainer.steps_per_chunk + 1}-"
+                           f"{steps_end}) in {who}{' ...' if len(bad) > 6 else ''}; kept the last good "
+                           f"checkpoint ({'none' if last_saved is None else f'checkpoints/{last_saved}'})")
+                status = "nonfinite"
+                raise NonFiniteError(message)
+            sps = trainer.steps_per_chunk / dt
+            wall = round(time.time() - timing["run_t0"], 2)
+            new_rows = [{
+                "chunk": chunk, "seed": seed_of[r], "variant": label_of[r],
+                **{k: _fmt_value(metrics[k][r]) for k in METRIC_COLUMNS if k in metrics},
+                "sps": round(sps, 1), "wall_s": wall,
+            } for r in range(rows_n)]
+            rows.extend(new_rows)
+            metrics_out.append(new_rows)
+            tb.add(new_rows)
+            done = chunk + 1
+            if done % ckpt_every == 0 or done == trainer.num_chunks:
+                manager.save(done, args=_standard_save(state), force=True)
+                manager.wait_until_finished()
+                last_saved = done
+            if progress:
+                rate = timing["steps_timed"] / timing["timed_s"] if timing["timed_s"] > 0 else None
+                extra = ""
+                if "mean_n_effective" in metrics:
+                    extra = f"n_eff {np.mean(metrics['mean_n_effective']):.2f}"
+                progress.end_chunk(int(np.max(np.asarray(metrics["env_steps"]))), rate,
+                                   metrics["eval_return"], extra)
+    except NonFiniteError:
+        _finish(ctx, rows, last_saved, status, message)
+        raise
+    except KeyboardInterrupt:
+        _finish(ctx, rows, last_saved, "interrupted",
+                f"interrupted; resume with --resume from checkpoints/{last_saved}" if last_saved
+                else "interrupted before the first checkpoint")
+        raise
+    finally:
+        metrics_out.close()
+        manager.close()
+    summary = _finish(ctx, rows, last_saved, status, message)
     summary["state"] = state
     summary["wall_total_s"] = time.time() - t0
     return summary
 
 
-def _scalar(x):
-    x = np.asarray(x).item()
-    return round(x, 6) if isinstance(x, float) else x
+def _standard_save(state):
+    import orbax.checkpoint as ocp
+
+    return ocp.args.StandardSave(state)
 
 
-def _finish(out, config, trainer, variants, rows, run_t0, compile_s, steps_timed, timed_s,
-            last_saved, status, message):
+def _finish(ctx, rows, last_saved, status, message):
+    out, config, trainer, variants, timing = (ctx[k] for k in ("out", "config", "trainer", "variants", "timing"))
+    if ctx.get("progress"):
+        ctx["progress"].close()
+    ctx["tb"].close()
     num_seeds = config.seeds
     final_chunk = max((int(r["chunk"]) for r in rows), default=-1)
     per_variant = {}
     for v in variants:
-        finals = [float(r["eval_return"]) for r in rows
-                  if r["variant"] == v.label and int(r["chunk"]) == final_chunk]
-        per_variant[v.label] = finals
-    wall = time.time() - run_t0
-    first = variants[0].label
-    sps_seed = steps_timed / timed_s if timed_s > 0 else None
+        per_variant[v.label] = [float(r["eval_return"]) for r in rows
+                                if r["variant"] == v.label and int(r["chunk"]) == final_chunk]
+    wall = time.time() - timing["run_t0"]
+    sps_seed = timing["steps_timed"] / timing["timed_s"] if timing["timed_s"] > 0 else None
     summary = dict(
         status=status,
         message=message,
-        final_return=per_variant[first],
+        final_return=per_variant[variants[0].label],
         final_return_by_variant=per_variant,
         env_steps=int(rows[-1]["env_steps"]) if rows else 0,
         wall_s=round(wall, 2),
-        compile_and_first_chunk_s=None if compile_s is None else round(compile_s, 2),
+        compile_and_first_chunk_s=None if timing["compile_s"] is None else round(timing["compile_s"], 2),
         sps=None if sps_seed is None else round(sps_seed * num_seeds * len(variants), 1),
         sps_per_seed=None if sps_seed is None else round(sps_seed, 1),
         seeds=num_seeds,
         variants=[v.label for v in variants],
         checkpoint=last_saved,
+        checkpoint_dir=None if last_saved is None else f"checkpoints/{last_saved}",
         evaluations_done=final_chunk + 1,
         evaluations_total=trainer.num_chunks,
+        resumes=ctx["resumes"],
+        tensorboard=ctx["tb"].note or "tb/",
+        progress_host_s=None if not ctx.get("progress") else round(ctx["progress"].host_s, 4),
     )
     write_json(out / "summary.json", summary)
-    try:
-        from anstep_jax import plotting
+    if rows:
+        try:
+            from anstep_jax import plotting
 
-        plotting.plot_curves([out], out / "curve.png", title=f"{config.env}")
-    except Exception as e:  # noqa: BLE001 - a plot must never lose a run's results
-        print(f"warning: could not draw curve.png: {e}", file=sys.stderr)
+            plotting.plot_curves([out], out / "curve.png", title=f"{config.env}")
+        except Exception as e:  # noqa: BLE001 - a plot must never lose a run's results
+            print(f"warning: could not draw curve.png: {e}", file=sys.stderr)
     return summary
 
 

@@ -203,6 +203,13 @@ def test_empty_slots_never_sampled():
     assert np.any(np.asarray(win.reward) == SENTINEL)
 
 
+def test_empty_buffer_windows_are_all_invalid():
+    """Before the first add nothing is valid (max_n = 0), so a masked loss ignores every sample."""
+    win = buffer.sample(empty(2, 4), jax.random.PRNGKey(0), 1024, 3, 0)
+    assert not np.asarray(win.valid).any()
+    np.testing.assert_array_equal(win.max_n, 0)
+
+
 def by_start(win, lane, slot):
     sel = (np.asarray(win.lane) == lane) & (np.asarray(win.start) == slot)
     assert sel.any(), "the sample never drew this start slot"
@@ -413,8 +420,8 @@ def test_start_slots_uniform_over_full_buffer():
     chi2 = float(np.sum((counts - expected) ** 2 / expected))
     # 23 degrees of freedom: mean 23, sd 6.8; 80 is beyond 8 sd (p < 1e-7).
     assert chi2 < 80.0, (chi2, counts)
-    # Lanes and ages separately.
-    assert np.all(np.abs(counts / expected - 1.0) < 0.1)
+    # Each cell within 6 sd of its expectation (sd = sqrt(1707) = 41, 6 sd is 15%).
+    assert np.all(np.abs(counts / expected - 1.0) < 0.15), counts
 
 
 def test_misuse_raises():

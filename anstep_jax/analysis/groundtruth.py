@@ -92,7 +92,7 @@ def rollout(model: AnalysisModel, params, key: Array, env_state, first_action: A
 
     def step(carry, k):
         state, alive, disc, ret, i = carry
-        k_pi, k_v, k_env = jax.random.split(k, 3)
+        k_pi, k_v, k_env = k[0], k[1], k[2]
         obs = model.obs_of(state)
         a = model.sample_pi(params, k_pi, obs)
         if first_action is not None:
@@ -105,9 +105,12 @@ def rollout(model: AnalysisModel, params, key: Array, env_state, first_action: A
 
     carry = (env_state, jnp.float32(1.0), jnp.float32(1.0), jnp.float32(0.0), jnp.int32(0))
     key_rec, key_tail, key_last = jax.random.split(key, 3)
+
+    def step_keys(k, n):  # one vectorised split for all steps: [n, 3, key]
+        return jax.random.split(k, n * 3).reshape((n, 3) + k.shape)
+
     if record > 0:
-        carry, (rewards, alive, v_keys, obs) = jax.lax.scan(
-            step, carry, jax.random.split(key_rec, record))
+        carry, (rewards, alive, v_keys, obs) = jax.lax.scan(step, carry, step_keys(key_rec, record))
         values = jax.vmap(lambda kk, o: model.value(params, kk, o))(v_keys, obs)
     else:
         rewards = alive = values = jnp.zeros((0,), jnp.float32)
@@ -117,7 +120,7 @@ def rollout(model: AnalysisModel, params, key: Array, env_state, first_action: A
     values = jnp.concatenate([values, v_r[None]])
     if length > record:
         carry, _ = jax.lax.scan(lambda c, k: (step(c, k)[0], None), carry,
-                                jax.random.split(key_tail, length - record))
+                                step_keys(key_tail, length - record))
     return carry[3], rewards, alive, values
 
 

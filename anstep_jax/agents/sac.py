@@ -1,0 +1,510 @@
+"""Pure-JAX SAC (Haarnoja et al. 2018) with fixed-n, adaptive-n (paper Algorithm 1) and Retrace
+targets, on brax-on-MJX tasks and gymnax's continuous tasks (Pendulum-v1).
+
+The paper's actor-critic side (Sec. 6.3).  Tanh-Gaussian policy (log-probability with the tanh
+correction), twin critics with Polyak-averaged targets, automatic entropy tuning (target entropy
+``-action_dim``), running observation normalisation (kept in the train state, updated from every
+collected observation, applied in every network call), ``num_envs`` parallel envs and
+``updates_per_iter`` gradient updates per iteration (one iteration = one step of every env), uniform
+random actions before ``learning_starts``.  The whole run is one ``lax.scan`` per evaluation chunk;
+``jax.jit(jax.vmap(make_train(config)))(keys)`` trains many seeds in one program.
+
+Targets, per sample with effective n (paper Eq. 1, 7), using ONE evaluation of pi and of the target
+critics at the bootstrap observation ``s_n`` whatever n is:
+``V(s_n) = min_i Q_target_i(s_n, a') - alpha log pi(a'|s_n), a' ~ pi(.|s_n)``,
+``G = sum_{k<n} gamma^k r_k + gamma^n (1 - terminal) V(s_n)``.
+Retrace evaluates pi at every window step and the target critics twice per step
+(``Q(s_k, a_k)`` and ``V(s_k)``): ``3T + 2`` network forward passes per sample against 2.
+
+Actions live in ``[-1, 1]^d`` (the tanh range) in the policy, in replay and in ``log_mu``; they are
+rescaled affinely to the env's bounds only when stepping the env (Pendulum: ``[-2, 2]``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from anstep_jax import buffer as buffer_lib
+from anstep_jax import envs as envs_lib
+from anstep_jax import networks
+from anstep_jax import targets as targets_lib
+from anstep_jax.agents.common import TargetParams, Trainer, all_finite, target_params
+from anstep_jax.agents.dqn import evaluate_discrete as evaluate
+from anstep_jax.config import ConfigError, RunConfig, _f
+
+LOG_2 = math.log(2.0)
+
+
+@dataclass(frozen=True)
+class SACConfig(RunConfig):
+    env: str = _f("halfcheetah", "continuous env: a brax MJX task (halfcheetah, hopper, ..., "
+                  "swimmer) or gymnax Pendulum-v1 / MountainCarContinuous-v0")
+    episode_length: int = _f(1000, "time limit of brax tasks (gymnax envs keep their own)")
+    trace_length: int = _f(32, "Retrace window length (trace cut); the paper used 32 on MuJoCo")
+    decay: float = _f(100_000.0, "adaptive decay d: policy age (see --decay-unit) at which n "
+                      "reaches 1 (the paper's MuJoCo value, in updates)")
+    num_envs: int = _f(128, "parallel environments per seed")
+    buffer_size: int = _f(1_048_576, "replay capacity in transitions (all lanes together)")
+    batch_size: int = _f(512, "minibatch size")
+    lr: float = _f(6e-4, "Adam learning rate of actor, critics and temperature")
+    updates_per_iter: int = _f(64, "gradient updates per iteration (one iteration = one step of "
+                               "all envs); update-to-data ratio = updates_per_iter / num_envs")
+    learning_starts: int = _f(8192, "environment steps of uniform random actions before learning")
+    tau: float = _f(0.005, "Polyak rate of the target critics")
+    init_alpha: float = _f(1.0, "initial entropy temperature")
+    autotune: bool = _f(True, "automatic entropy tuning towards target entropy -action_dim")
+    target_entropy_scale: float = _f(1.0, "target entropy = -scale * action_dim (brax uses 0.5)")
+    reward_scale: float = _f(1.0, "rewards are multiplied by this in the critic targets")
+    hidden: int = _f(256, "units of each of the two hidden layers (actor and critics)")
+    normalize_obs: bool = _f(True, "running mean/variance observation normalisation")
+    max_grad_norm: float = _f(0.0, "global gradient-norm clip (0: off)")
+    eval_every: int = _f(30_000, "environment steps between deterministic evaluations")
+    eval_episodes: int = _f(16, "evaluation episodes (run in parallel)")
+    steps: int = _f(300_000, "environment steps per seed")
+
+    def validate(self) -> None:
+        super().validate()
+        envs_lib.check_env_name(self.env, discrete=False)
+        if self.episode_length < 1:
+            raise ConfigError(f"--episode-length must be >= 1, got {self.episode_length}")
+        if self.buffer_size < self.num_envs:
+            raise ConfigError(f"--buffer-size ({self.buffer_size}) must be >= --num-envs ({self.num_envs})")
+        per_lane = self.buffer_size // self.num_envs
+        if per_lane < self.window:
+            raise ConfigError(
+                f"the buffer holds {per_lane} steps per env lane, fewer than one window of "
+                f"{self.window} steps: raise --buffer-size or lower n / n-max / trace-length"
+            )
+        if self.batch_size < 1:
+            raise ConfigError(f"--batch-size must be >= 1, got {self.batch_size}")
+        if self.batch_size > self.buffer_size:
+            raise ConfigError(f"--batch-size ({self.batch_size}) exceeds --buffer-size ({self.buffer_size})")
+        if self.updates_per_iter < 1:
+            raise ConfigError(f"--updates-per-iter must be >= 1, got {self.updates_per_iter}")
+        if not self.lr > 0:
+            raise ConfigError(f"--lr must be > 0, got {self.lr}")
+        if self.learning_starts < 0:
+            raise ConfigError(f"--learning-starts must be >= 0, got {self.learning_starts}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ConfigError(f"--tau must be in (0, 1], got {self.tau}")
+        if not self.init_alpha > 0:
+            raise ConfigError(f"--init-alpha must be > 0, got {self.init_alpha}")
+        if self.hidden < 1:
+            raise ConfigError(f"--hidden must be >= 1, got {self.hidden}")
+        if self.max_grad_norm < 0:
+            raise ConfigError(f"--max-grad-norm must be >= 0, got {self.max_grad_norm}")
+
+
+@struct.dataclass
+class ObsNorm:
+    """Running mean / variance of observations (parallel Welford / Chan et al. merge)."""
+
+    mean: jax.Array
+    var: jax.Array
+    count: jax.Array  # float32 scalar
+
+    @staticmethod
+    def create(obs_shape) -> ObsNorm:
+        return ObsNorm(jnp.zeros(obs_shape), jnp.ones(obs_shape), jnp.float32(0))
+
+    def update(self, batch: jax.Array) -> ObsNorm:
+        batch = batch.astype(jnp.float32)
+        b = jnp.float32(batch.shape[0])
+        b_mean = jnp.mean(batch, axis=0)
+        b_var = jnp.var(batch, axis=0)
+        total = self.count + b
+        delta = b_mean - self.mean
+        mean = self.mean + delta * b / total
+        m2 = self.var * self.count + b_var * b + delta**2 * self.count * b / total
+        return ObsNorm(mean=mean, var=m2 / total, count=total)
+
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        z = (obs.astype(jnp.float32) - self.mean) / jnp.sqrt(self.var + 1e-8)
+        return jnp.clip(z, -10.0, 10.0)
+
+
+@struct.dataclass
+class SACParams:
+    actor: dict
+    critic: dict
+    log_alpha: jax.Array
+
+
+@struct.dataclass
+class SACState:
+    params: SACParams
+    target_critic: dict
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    alpha_opt: optax.OptState
+    obs_norm: ObsNorm
+    buffer: buffer_lib.BufferState
+    env_state: object
+    obs: jax.Array
+    key: jax.Array
+    update_count: jax.Array  # learner updates so far (the policy-age clock)
+    env_steps: jax.Array
+    episode_return: jax.Array  # [num_envs]
+
+
+# ---------------------------------------------------------------------------- tanh-Gaussian policy
+def _normal_log_prob(u, mean, log_std):
+    return -0.5 * ((u - mean) / jnp.exp(log_std)) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+
+
+def _tanh_log_det(u):
+    """``log(1 - tanh(u)^2)``, stably: ``2 (log 2 - u - softplus(-2u))``."""
+    return 2.0 * (LOG_2 - u - jax.nn.softplus(-2.0 * u))
+
+
+def sample_tanh_gaussian(key, mean, log_std):
+    """``a = tanh(u), u ~ N(mean, std)`` and ``log pi(a)`` with the tanh correction, [..., d] / [...]."""
+    u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+    log_prob = jnp.sum(_normal_log_prob(u, mean, log_std) - _tanh_log_det(u), axis=-1)
+    return jnp.tanh(u), log_prob
+
+
+def tanh_gaussian_log_prob(action, mean, log_std, eps: float = 1e-6):
+    """``log pi(a)`` of a given action in ``(-1, 1)^d`` (clipped by ``eps`` off the bounds)."""
+    a = jnp.clip(action, -1.0 + eps, 1.0 - eps)
+    u = jnp.arctanh(a)
+    return jnp.sum(_normal_log_prob(u, mean, log_std) - jnp.log1p(-a * a), axis=-1)
+
+
+def uniform_log_prob(action_dim: int) -> float:
+    """Density of the uniform warm-up policy on ``[-1, 1]^d``: ``-d log 2``."""
+    return -action_dim * LOG_2
+
+
+# ---------------------------------------------------------------------------- networks, targets
+@dataclass(frozen=True)
+class SACParts:
+    """The env, networks and pure target functions of one config (shared by the trainer and the
+    tests).  ``nstep_target`` / ``retrace_target`` have the signature
+    ``(key, params, target_critic, obs_norm, buffer, window, alpha) -> [B] targets``."""
+
+    env: envs_lib.Env
+    actor_net: networks.TanhGaussianActor
+    critic_net: networks.TwinQNetwork
+    window: int
+    policy: object
+    q_values: object
+    soft_value: object
+    nstep_target: object
+    retrace_target: object
+    to_env_action: object
+
+
+def make_env_for(config: SACConfig) -> envs_lib.Env:
+    if config.env in envs_lib.BRAX_ENVS:
+        env = envs_lib.make_env(config.env, episode_length=config.episode_length)
+    else:
+        env = envs_lib.make_env(config.env)
+    if env.discrete:
+        raise ConfigError(f"env {config.env!r} has discrete actions; SAC needs a continuous env")
+    return env
+
+
+def build(config: SACConfig, window: int | None = None) -> SACParts:
+    env = make_env_for(config)
+    act_dim = env.num_actions
+    actor_net = networks.TanhGaussianActor(action_dim=act_dim, hidden=(config.hidden,) * 2)
+    critic_net = networks.TwinQNetwork(hidden=(config.hidden,) * 2)
+    window = int(window or config.window)
+    low, high = env.action_low, env.action_high
+
+    def to_env_action(a):
+        return low + 0.5 * (a + 1.0) * (high - low)
+
+    def norm(obs_norm, obs):
+        return obs_norm(obs) if config.normalize_obs else obs.astype(jnp.float32)
+
+    def policy(actor_params, obs_norm, obs):
+        return actor_net.apply(actor_params, norm(obs_norm, obs))
+
+    def q_values(critic_params, obs_norm, obs, action):
+        return critic_net.apply(critic_params, norm(obs_norm, obs), action)  # [..., 2]
+
+    def soft_value(key, params, target_critic, obs_norm, obs, alpha):
+        """``min_i Q_target_i(s, a') - alpha log pi(a'|s)``, ``a' ~ pi(.|s)``; also pi's (mean, log_std)."""
+        mean, log_std = policy(params.actor, obs_norm, obs)
+        a, logp = sample_tanh_gaussian(key, mean, log_std)
+        q = jnp.min(q_values(target_critic, obs_norm, obs, a), axis=-1)
+        return q - alpha * logp, (mean, log_std)
+
+    def nstep_target(key, params, target_critic, obs_norm, buf, win, alpha):
+        boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
+        v, _ = soft_value(key, params, target_critic, obs_norm, boot_obs, alpha)
+        reward = config.reward_scale * win.reward
+        return targets_lib.nstep_return(reward, buffer_lib.discounts(win, config.gamma), win.n, v)
+
+    def retrace_target(key, params, target_critic, obs_norm, buf, win, alpha):
+        k_w, k_b = jax.random.split(key)
+        obs_w = buffer_lib.gather_window(buf, win, "obs")  # [B, T, obs]
+        act_w = buffer_lib.gather_window(buf, win, "action")  # [B, T, d]
+        log_mu_w = buffer_lib.gather_window(buf, win, "log_mu")  # [B, T]
+        boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
+        v_w, (mean_w, log_std_w) = soft_value(k_w, params, target_critic, obs_norm, obs_w, alpha)
+        v_boot, _ = soft_value(k_b, params, target_critic, obs_norm, boot_obs, alpha)
+        # V(s_{k+1}): the next window step inside the episode; the stored next observation at the
+        # last step (the final observation after a truncation).
+        k = jnp.arange(win.reward.shape[1])[None, :]
+        v_shift = jnp.concatenate([v_w[:, 1:], jnp.zeros_like(v_w[:, :1])], axis=1)
+        v_next = jnp.where(k == (win.n - 1)[:, None], v_boot[:, None], v_shift)
+        q_taken = jnp.min(q_values(target_critic, obs_norm, obs_w, act_w), axis=-1)
+        log_pi = tanh_gaussian_log_prob(act_w, mean_w, log_std_w)
+        traces = targets_lib.retrace_coefficients(log_pi, log_mu_w, config.retrace_lambda)
+        reward = config.reward_scale * win.reward
+        return targets_lib.retrace_return(
+            q_taken, v_next, reward, buffer_lib.discounts(win, config.gamma), traces, win.n
+        )
+
+    return SACParts(env=env, actor_net=actor_net, critic_net=critic_net, window=window,
+                    policy=policy, q_values=q_values, soft_value=soft_value,
+                    nstep_target=nstep_target, retrace_target=retrace_target,
+                    to_env_action=to_env_action)
+
+
+# ------------------------------------------------------------------------------------- trainer
+def make_trainer(config: SACConfig, window: int | None = None) -> Trainer:
+    """Build the SAC trainer for ``config``.  ``window`` (default ``config.window``) lets several
+    variants with different n share one program (the largest n sets it)."""
+    return make_learner(config, window).trainer
+
+
+@dataclass(frozen=True)
+class Learner:
+    """The trainer plus its pure pieces (``update(state, variant, key) -> (state, metrics)`` is
+    one gradient step; benchmarks time it on its own)."""
+
+    trainer: Trainer
+    parts: SACParts
+    update: object
+    iteration: object
+    target_evals: int
+
+
+def make_learner(config: SACConfig, window: int | None = None) -> Learner:
+    config.validate()
+    parts = build(config, window)
+    env, actor_net, critic_net, window = parts.env, parts.actor_net, parts.critic_net, parts.window
+    policy, q_values, to_env_action = parts.policy, parts.q_values, parts.to_env_action
+    act_dim = env.num_actions
+    num_envs, batch = config.num_envs, config.batch_size
+    per_lane = config.buffer_size // num_envs
+    iters_per_chunk = config.iters_per_eval
+    learning_start_iter = -(-config.learning_starts // num_envs)  # ceil
+    is_retrace = config.target == "retrace"
+    target_entropy = -config.target_entropy_scale * act_dim
+
+    def make_tx():
+        clip = optax.clip_by_global_norm(config.max_grad_norm) if config.max_grad_norm > 0 else optax.identity()
+        return optax.chain(clip, optax.adam(config.lr))
+
+    actor_tx, critic_tx, alpha_tx = make_tx(), make_tx(), optax.adam(config.lr)
+
+    def init(key, variant: TargetParams) -> SACState:
+        del variant
+        key, k_actor, k_critic, k_env = jax.random.split(key, 4)
+        obs, env_state = jax.vmap(env.reset)(jax.random.split(k_env, num_envs))
+        dummy_obs = jnp.zeros((1,) + env.obs_shape)
+        dummy_act = jnp.zeros((1, act_dim))
+        params = SACParams(
+            actor=actor_net.init(k_actor, dummy_obs),
+            critic=critic_net.init(k_critic, dummy_obs, dummy_act),
+            log_alpha=jnp.log(jnp.float32(config.init_alpha)),
+        )
+        example = dict(
+            obs=jnp.zeros(env.obs_shape, jnp.float32),
+            next_obs=jnp.zeros(env.obs_shape, jnp.float32),
+            action=jnp.zeros((act_dim,), jnp.float32),
+            reward=jnp.float32(0),
+            terminated=jnp.bool_(False),
+            truncated=jnp.bool_(False),
+            log_mu=jnp.float32(0),
+        )
+        state = SACState(
+            params=params,
+            target_critic=params.critic,
+            actor_opt=actor_tx.init(params.actor),
+            critic_opt=critic_tx.init(params.critic),
+            alpha_opt=alpha_tx.init(params.log_alpha),
+            obs_norm=ObsNorm.create(env.obs_shape),
+            buffer=buffer_lib.init(example, num_envs, per_lane),
+            env_state=env_state,
+            obs=obs,
+            key=key,
+            update_count=jnp.int32(0),
+            env_steps=jnp.int32(0),
+            episode_return=jnp.zeros(num_envs),
+        )
+        # Strong dtypes everywhere (gymnax states hold weak-typed scalars that become strong after
+        # one step): otherwise the second chunk would compile a second program.
+        return jax.tree.map(lambda x: jnp.asarray(x, x.dtype), state)
+
+    compute_target = parts.retrace_target if is_retrace else parts.nstep_target
+    # Network forward passes per sample for the target (actor + critic, a twin counts once).
+    target_evals = 3 * window + 2 if is_retrace else 2
+
+    def update(state: SACState, variant: TargetParams, key):
+        k_sample, k_target, k_actor = jax.random.split(key, 3)
+        buf, params, obs_norm = state.buffer, state.params, state.obs_norm
+        win = buffer_lib.sample(buf, k_sample, batch, window, state.update_count,
+                                n_max=variant.n_max, decay=variant.decay)
+        obs0 = buffer_lib.gather(buf, win, "obs")
+        a0 = buffer_lib.gather(buf, win, "action")
+        alpha = jnp.exp(params.log_alpha)
+        g = jax.lax.stop_gradient(
+            compute_target(k_target, params, state.target_critic, obs_norm, buf, win, alpha))
+
+        def critic_loss_fn(critic_params):
+            q = q_values(critic_params, obs_norm, obs0, a0)  # [B, 2]
+            return 0.5 * jnp.mean(jnp.sum((q - g[:, None]) ** 2, axis=-1)), q
+
+        (critic_loss, q), c_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(params.critic)
+        c_upd, critic_opt = critic_tx.update(c_grads, state.critic_opt, params.critic)
+        critic = optax.apply_updates(params.critic, c_upd)
+
+        def actor_loss_fn(actor_params):
+            mean, log_std = policy(actor_params, obs_norm, obs0)
+            a, logp = sample_tanh_gaussian(k_actor, mean, log_std)
+            q_pi = jnp.min(q_values(critic, obs_norm, obs0, a), axis=-1)
+            return jnp.mean(alpha * logp - q_pi), logp
+
+        (actor_loss, logp), a_grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(params.actor)
+        a_upd, actor_opt = actor_tx.update(a_grads, state.actor_opt, params.actor)
+        actor = optax.apply_updates(params.actor, a_upd)
+
+        if config.autotune:
+            def alpha_loss_fn(log_alpha):
+                return jnp.exp(log_alpha) * jnp.mean(jax.lax.stop_gradient(-logp - target_entropy))
+
+            alpha_grad = jax.grad(alpha_loss_fn)(params.log_alpha)
+            al_upd, alpha_opt = alpha_tx.update(alpha_grad, state.alpha_opt, params.log_alpha)
+            log_alpha = optax.apply_updates(params.log_alpha, al_upd)
+        else:
+            alpha_opt, log_alpha = state.alpha_opt, params.log_alpha
+
+        target_critic = optax.incremental_update(critic, state.target_critic, config.tau)
+        state = state.replace(
+            params=SACParams(actor=actor, critic=critic, log_alpha=log_alpha),
+            target_critic=target_critic, actor_opt=actor_opt, critic_opt=critic_opt,
+            alpha_opt=alpha_opt, update_count=state.update_count + 1,
+        )
+        metrics = dict(
+            loss=critic_loss, actor_loss=actor_loss, q_mean=jnp.mean(q), alpha=alpha,
+            entropy=-jnp.mean(logp), target_mean=jnp.mean(g),
+            n_effective=jnp.mean(win.n.astype(jnp.float32)),
+            policy_age=jnp.mean(win.policy_age.astype(jnp.float32)),
+        )
+        return state, metrics
+
+    zero_update_metrics = {k: jnp.float32(0) for k in (
+        "loss", "actor_loss", "q_mean", "alpha", "entropy", "target_mean", "n_effective", "policy_age")}
+
+    # ------------------------------------------------------------------------------ one iteration
+    def iteration(state: SACState, variant: TargetParams, it):
+        key, k_act, k_env, k_upd = jax.random.split(state.key, 4)
+        warmup = it < learning_start_iter
+
+        def random_act(_):
+            a = jax.random.uniform(k_act, (num_envs, act_dim), minval=-1.0, maxval=1.0)
+            return a, jnp.full((num_envs,), uniform_log_prob(act_dim), jnp.float32)
+
+        def policy_act(_):
+            mean, log_std = policy(state.params.actor, state.obs_norm, state.obs)
+            return sample_tanh_gaussian(k_act, mean, log_std)
+
+        action, log_mu = jax.lax.cond(warmup, random_act, policy_act, None)
+        env_state, st = jax.vmap(env.step)(jax.random.split(k_env, num_envs), state.env_state,
+                                           to_env_action(action))
+        transition = dict(
+            obs=state.obs.astype(jnp.float32), next_obs=st.final_obs.astype(jnp.float32),
+            action=action, reward=st.reward, terminated=st.terminated, truncated=st.truncated,
+            log_mu=log_mu,
+        )
+        buf = buffer_lib.add(state.buffer, transition, state.update_count)
+        ended = jnp.maximum(st.terminated, st.truncated).astype(jnp.float32)
+        ep_ret = state.episode_return + st.reward
+        state = state.replace(buffer=buf, env_state=env_state, obs=st.obs, key=key,
+                              obs_norm=state.obs_norm.update(state.obs),
+                              env_steps=state.env_steps + num_envs,
+                              episode_return=ep_ret * (1.0 - ended))
+
+        def learn(state):
+            def one(s, k):
+                return update(s, variant, k)
+
+            state, m = jax.lax.scan(one, state, jax.random.split(k_upd, config.updates_per_iter))
+            return state, jax.tree.map(jnp.mean, m)
+
+        state, m = jax.lax.cond(warmup, lambda s: (s, zero_update_metrics), learn, state)
+        m = dict(m, learning=(~warmup).astype(jnp.float32),
+                 episodes=jnp.sum(ended), episode_return_sum=jnp.sum(ended * ep_ret))
+        return state, m
+
+    def run_chunk(state: SACState, variant: TargetParams, chunk):
+        its = chunk * iters_per_chunk + jnp.arange(iters_per_chunk)
+
+        def body(s, it):
+            return iteration(s, variant, it)
+
+        state, m = jax.lax.scan(body, state, its)
+        learning = m["learning"]
+        denom = jnp.maximum(jnp.sum(learning), 1.0)
+        key, k_eval = jax.random.split(state.key)
+        state = state.replace(key=key)
+
+        def deterministic_policy(k, obs):
+            del k
+            mean, _ = policy(state.params.actor, state.obs_norm, obs)
+            return to_env_action(jnp.tanh(mean))
+
+        eval_return = evaluate(env, deterministic_policy, k_eval, config.eval_episodes,
+                               env.max_episode_steps)
+        episodes = jnp.sum(m["episodes"])
+
+        def mean_learning(x):
+            return jnp.sum(x * learning) / denom
+
+        metrics = dict(
+            env_steps=state.env_steps,
+            updates=state.update_count,
+            eval_return=eval_return,
+            train_return=jnp.where(episodes > 0, jnp.sum(m["episode_return_sum"])
+                                   / jnp.maximum(episodes, 1.0), jnp.nan),
+            mean_n_effective=mean_learning(m["n_effective"]),
+            mean_policy_age=mean_learning(m["policy_age"]),
+            loss=mean_learning(m["loss"]),
+            actor_loss=mean_learning(m["actor_loss"]),
+            q_mean=mean_learning(m["q_mean"]),
+            target_mean=mean_learning(m["target_mean"]),
+            alpha=jnp.exp(state.params.log_alpha),
+            entropy=mean_learning(m["entropy"]),
+            target_net_evals=jnp.float32(target_evals),
+            finite=all_finite((state.params, m["loss"], m["q_mean"], m["actor_loss"])),
+        )
+        return state, metrics
+
+    trainer = Trainer(
+        config=config,
+        init=init,
+        run_chunk=run_chunk,
+        num_chunks=config.num_evals,
+        steps_per_chunk=iters_per_chunk * num_envs,
+        variant=target_params(config, config.buffer_size, config.updates_per_iter),
+        window=window,
+    )
+    return Learner(trainer=trainer, parts=parts, update=update, iteration=iteration,
+                   target_evals=target_evals)
+
+
+def make_train(config: SACConfig):
+    """``train(key) -> (final_state, metrics[num_chunks])``; vmap it over keys for seeds."""
+    return make_trainer(config).train

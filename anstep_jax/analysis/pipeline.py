@@ -1,0 +1,143 @@
+"""End-to-end helpers behind the figure scripts: train, snapshot, measure, tabulate, write CSV.
+
+A measurement is taken on one snapshot of a trained agent: its replay buffer is the data ``mu``
+generated (paper Eq. 2's ``E_mu``), its current table/networks are pi and Q, and its update
+counter gives each replayed sample its policy age.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from anstep_jax.analysis import decomposition as dec_lib
+from anstep_jax.analysis import fits
+from anstep_jax.analysis.groundtruth import horizon
+
+
+@dataclass(frozen=True)
+class AnalysisSettings:
+    """How much Monte Carlo to spend.  ``quick()`` runs in well under a minute on a 2-core CPU."""
+
+    batch_size: int = 2048  # replayed samples (s, a) measured
+    window: int = 128  # N: n = 1..N for the total error and n* (paper Fig. 3 stops at 128)
+    grid: tuple[int, ...] = field(default_factory=lambda: dec_lib.default_grid(128))
+    k: int = 32  # MC rollouts per ground-truth estimate
+    tol: float = 1e-3  # rollout horizon H: first H with gamma^H < tol
+    num_buckets: int = 10  # policy-age buckets
+    divergence_batch: int = 16384  # samples for paper Fig. 2
+    seed: int = 0
+
+    @staticmethod
+    def quick() -> "AnalysisSettings":
+        return AnalysisSettings(batch_size=384, window=64, grid=(1, 2, 4, 8, 16, 32, 64), k=6,
+                                num_buckets=6, divergence_batch=8192)
+
+
+def tabular_config(quick: bool, **overrides):
+    """The tabular agent's settings for the figures: ``quick`` (CPU, ~20 s) or full (GPU)."""
+    from anstep_jax.agents.tabular import TabularConfig
+
+    base = (dict(steps=40_000, eval_every=20_000, buffer_size=20_000, gamma=0.98, n_max=16)
+            if quick else
+            dict(steps=1_000_000, eval_every=50_000, buffer_size=200_000, gamma=0.99, n_max=32))
+    base.update(overrides)
+    return TabularConfig(**base)
+
+
+def train_snapshot(config, seed: int = 0):
+    """Train one seed of the tabular agent; returns ``(final_state, metrics as numpy)``."""
+    from anstep_jax.agents import tabular
+
+    trainer = tabular.make_trainer(config)
+    state, metrics = jax.jit(trainer.train)(jax.random.PRNGKey(seed))
+    return state, jax.tree.map(np.asarray, metrics)
+
+
+def measure_decomposition(model, params, buf, update_count, settings: AnalysisSettings,
+                          state_field="env_state", next_state_field="next_env_state"):
+    """Per-sample terms (numpy) and their bucketed decomposition."""
+    h = max(horizon(model.gamma, settings.tol), settings.window)
+    terms = dec_lib.error_terms(
+        model, params, buf, update_count, jax.random.PRNGKey(settings.seed),
+        batch_size=settings.batch_size, window=settings.window, grid=tuple(settings.grid), h=h,
+        k=settings.k, next_state_field=next_state_field)
+    terms = jax.tree.map(np.asarray, terms)
+    edges = dec_lib.age_edges(terms["age"], settings.num_buckets)
+    return terms, dec_lib.decompose(terms, edges), h
+
+
+def decomposition_rows(dec, grid, agent: str) -> list[dict]:
+    """One CSV row per (age bucket, n) with the four quantities and their standard errors."""
+    rows = []
+    nb = len(dec["total"]["count"])
+    for b in range(nb):
+        for j, n in enumerate(grid):
+            row = dict(agent=agent, bucket=b, age=dec["total"]["age"][b],
+                       count=int(dec["total"]["count"][b]), n=int(n))
+            for name in dec_lib.TERMS:
+                row[name] = dec[name]["mean"][b, j]
+                row[name + "_se"] = dec[name]["se"][b, j]
+            rows.append(row)
+    return rows
+
+
+def nstar_table(dec, agent: str) -> tuple[list[dict], dict]:
+    """n*(p) per bucket (paper Eq. 5) and the Eq. 7 fit; rows and the fit dict."""
+    total = dec["total_all"]
+    nstar = dec_lib.n_star(total["mean"])
+    ages = total["age"]
+    fit = fits.fit_adaptive_n(ages, nstar)
+    rows = []
+    for b in range(len(nstar)):
+        if not np.isfinite(nstar[b]):
+            continue
+        j = int(nstar[b]) - 1
+        rows.append(dict(
+            agent=agent, bucket=b, age=ages[b], count=int(total["count"][b]), n_star=int(nstar[b]),
+            error_at_n_star=total["mean"][b, j], error_at_n_star_se=total["se"][b, j],
+            error_n1=total["mean"][b, 0], error_n_max=total["mean"][b, -1],
+            fit_n=float(fits.eq7(ages[b], fit["n_max"], fit["d"])) if math.isfinite(fit["d"]) else math.nan,
+        ))
+    return rows, fit
+
+
+def divergence_table(model, params, buf, update_count, settings: AnalysisSettings, agent: str):
+    """Paper Fig. 2: bucketed ``E_mu |log pi - log mu|`` against policy age with a linear fit."""
+    out = jax.tree.map(np.asarray, dec_lib.policy_divergence(
+        model, params, buf, update_count, jax.random.PRNGKey(settings.seed + 1),
+        batch_size=settings.divergence_batch))
+    edges = dec_lib.age_edges(out["age"], max(settings.num_buckets, 10))
+    stats = dec_lib.bucket_stats(out["age"], out["abs_log_ratio"], edges)
+    ok = stats["count"] > 0
+    fit_b = fits.linear_fit(stats["age"][ok], stats["mean"][ok])
+    fit_s = fits.linear_fit(out["age"], out["abs_log_ratio"])
+    rows = [dict(agent=agent, bucket=b, age=stats["age"][b], count=int(stats["count"][b]),
+                 abs_log_ratio=stats["mean"][b], abs_log_ratio_se=stats["se"][b],
+                 fit=fit_b["slope"] * stats["age"][b] + fit_b["intercept"])
+            for b in range(len(stats["count"])) if stats["count"][b] > 0]
+    return rows, dict(bucket_fit=fit_b, sample_fit=fit_s)
+
+
+def write_csv(path, rows: list[dict]) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not rows:
+        raise ValueError(f"no rows to write to {path}")
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (float(v) if isinstance(v, (np.floating, np.integer)) else v)
+                        for k, v in r.items()})
+    return path
+
+
+def read_csv(path) -> list[dict]:
+    with Path(path).open() as f:
+        return list(csv.DictReader(f))

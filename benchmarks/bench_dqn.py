@@ -1,0 +1,94 @@
+"""DQN throughput: our trainer at a widely used pure-JAX DQN configuration, side by side.
+
+Configuration (PureJaxRL's DQN): 10 envs, buffer 10k, batch 128, one update per 10 env steps,
+target copy every 500 env steps, lr 2.5e-4, an MLP on flattened observations.  Rows:
+n = 1, n = 3, adaptive (n_max 8), Retrace (trace 8), each for 1 and 16 vmapped seeds, on
+CartPole-v1 (500k steps) and Breakout-MinAtar (1M steps).  Compile time is measured apart
+(``lower().compile()``); run time is the compiled program on fresh keys.
+
+    python benchmarks/bench_dqn.py --out DIR            # GPU, full sizes
+    python benchmarks/bench_dqn.py --out DIR --quick    # CPU, small sizes
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from anstep_jax.agents import dqn
+
+
+def time_config(config: dqn.DQNConfig, seeds: int, window: int | None = None) -> dict:
+    trainer = dqn.make_trainer(config, window)
+    keys = jax.random.split(jax.random.PRNGKey(1), seeds)
+    variants = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,)), trainer.variant)
+    fn = jax.jit(jax.vmap(trainer.train))
+    t = time.perf_counter()
+    compiled = fn.lower(keys, variants).compile()
+    compile_s = time.perf_counter() - t
+    t = time.perf_counter()
+    _, metrics = compiled(keys, variants)
+    jax.block_until_ready(metrics)
+    run_s = time.perf_counter() - t
+    steps = trainer.num_chunks * trainer.steps_per_chunk
+    final = np.asarray(metrics["eval_return"])[:, -1]
+    updates = int(np.asarray(metrics["updates"])[0, -1])
+    return dict(env=config.env, target=config.target, n=config.n, n_max=config.n_max,
+                seeds=seeds, env_steps=steps, compile_s=round(compile_s, 2), run_s=round(run_s, 2),
+                sps_per_seed=round(steps / run_s, 1), sps_total=round(steps * seeds / run_s, 1),
+                updates_per_s=round(updates / run_s, 1),
+                final_eval_mean=float(final.mean()), final_eval_min=float(final.min()))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--quick", action="store_true", help="small sizes for a CPU check")
+    ap.add_argument("--envs", default="CartPole-v1,Breakout-MinAtar")
+    ap.add_argument("--seeds", default="1,16")
+    ap.add_argument("--targets", default="n1,n3,adaptive,retrace")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    steps_for = {"CartPole-v1": 500_000, "Breakout-MinAtar": 1_000_000}
+    base = dict(num_envs=10, buffer_size=10_000, batch_size=128, updates_per_iter=1,
+                target_update_every=500, lr=2.5e-4, learning_starts=10_000, network="mlp",
+                eval_episodes=8, progress=False)
+    targets = {"n1": dict(target="nstep", n=1), "n3": dict(target="nstep", n=3),
+               "adaptive": dict(target="adaptive", n_max=8), "retrace": dict(target="retrace", trace_length=8)}
+    rows = []
+    for env in args.envs.split(","):
+        steps = 40_000 if args.quick else steps_for.get(env, 1_000_000)
+        for seeds in [int(s) for s in args.seeds.split(",")]:
+            if args.quick:
+                seeds = min(seeds, 4)
+            for name in args.targets.split(","):
+                cfg = dqn.DQNConfig(env=env, steps=steps, eval_every=steps // 5,
+                                    **{**base, **targets[name]})
+                if args.quick:
+                    cfg = dataclasses.replace(cfg, learning_starts=2_000)
+                row = dict(label=name, **time_config(cfg, seeds))
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    (out / "bench_dqn.json").write_text(json.dumps(dict(device=jax.devices()[0].device_kind,
+                                                        backend=jax.default_backend(), rows=rows), indent=1))
+    print(f"\ndevice: {jax.devices()[0].device_kind}")
+    print("| env | target | seeds | steps | run s | compile s | env steps/s per seed | updates/s | vs n=1 same seeds | final eval |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        ref = next(x for x in rows if x["env"] == r["env"] and x["seeds"] == r["seeds"] and x["label"] == "n1") \
+            if any(x["label"] == "n1" for x in rows) else r
+        print(f"| {r['env']} | {r['label']} | {r['seeds']} | {r['env_steps']} | {r['run_s']} | {r['compile_s']} | "
+              f"{r['sps_per_seed']:,.0f} | {r['updates_per_s']:,.0f} | {r['run_s'] / ref['run_s']:.2f}x | "
+              f"{r['final_eval_mean']:.1f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,366 @@
+"""SAC side by side: brax 0.14.2's own SAC, ours (n = 1, adaptive), the simulator floor, seed
+batching, and the cost of one gradient update per target (n = 1, adaptive n_max 32 / 128,
+Retrace 32, with the target's network forward passes counted).
+
+Full run (GPU; brax's halfcheetah configuration: 128 envs, batch 512, 64 gradient updates per
+iteration, lr 6e-4, gamma 0.99, normalised observations, 300k steps):
+
+    python benchmarks/bench_sac.py --out benchmarks/results/sac
+
+Quick check (CPU, a few minutes; gymnax Pendulum-v1, brax's SAC runs on it through a small brax
+Env wrapper so both agents see the same env):
+
+    python benchmarks/bench_sac.py --quick --out /tmp/bench_sac
+
+Writes ``results.json`` and ``results.csv`` to ``--out`` and prints a markdown table.  Semantics:
+brax's ``grad_updates_per_step`` is the number of SGD steps per *vector* env step (all
+``num_envs`` envs), the same as our ``--updates-per-iter``; 64 / 128 = 0.5 updates per env step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from anstep_jax import envs as envs_lib  # noqa: E402
+from anstep_jax.agents import sac  # noqa: E402
+
+
+# ---------------------------------------------------------------------------- jax >= 0.11 shim
+def install_brax_shim() -> list[str]:
+    """brax 0.14.2 calls ``jax.device_put_replicated`` / ``jax.device_put_sharded``, removed in
+    jax 0.11.  Define replacements on the ``jax`` module (this process only) where missing."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    def _sharding(devices):
+        return NamedSharding(Mesh(np.array(devices), ("d",)), PartitionSpec("d"))
+
+    def device_put_replicated(x, devices):
+        sh = _sharding(devices)
+        return jax.tree.map(lambda v: jax.device_put(jnp.stack([jnp.asarray(v)] * len(devices)), sh), x)
+
+    def device_put_sharded(shards, devices):
+        sh = _sharding(devices)
+        return jax.tree.map(lambda *vs: jax.device_put(jnp.stack([jnp.asarray(v) for v in vs]), sh),
+                            *shards)
+
+    patched = []
+    for name, fn in (("device_put_replicated", device_put_replicated),
+                     ("device_put_sharded", device_put_sharded)):
+        try:
+            getattr(jax, name)
+        except AttributeError:
+            setattr(jax, name, fn)
+            patched.append(name)
+    return patched
+
+
+def gymnax_as_brax_env(name: str):
+    """A brax ``Env`` over a gymnax continuous env (no auto-reset inside: brax wraps it)."""
+    import gymnax
+    from brax.envs.base import Env as BraxEnv
+    from brax.envs.base import State
+
+    genv, params = gymnax.make(name)
+    low = float(jnp.min(genv.action_space(params).low))
+    high = float(jnp.max(genv.action_space(params).high))
+    obs_size = int(genv.observation_space(params).shape[0])
+    act_size = int(genv.action_space(params).shape[0])
+
+    class GymnaxBrax(BraxEnv):
+        def reset(self, rng):
+            obs, s = genv.reset_env(rng, params)
+            z = jnp.zeros(())
+            return State(pipeline_state=s, obs=obs, reward=z, done=z, metrics={}, info={})
+
+        def step(self, state, action):
+            a = low + 0.5 * (jnp.clip(action, -1, 1) + 1.0) * (high - low)
+            obs, s, r, done, _ = genv.step_env(jax.random.PRNGKey(0), state.pipeline_state, a, params)
+            return state.replace(pipeline_state=s, obs=obs, reward=jnp.asarray(r, jnp.float32).reshape(()),
+                                 done=jnp.asarray(done, jnp.float32).reshape(()) * 0.0)
+
+        @property
+        def observation_size(self):
+            return obs_size
+
+        @property
+        def action_size(self):
+            return act_size
+
+        @property
+        def backend(self):
+            return "gymnax"
+
+    return GymnaxBrax(), int(params.max_steps_in_episode)
+
+
+# ---------------------------------------------------------------------------- pieces
+def timed(fn, *args):
+    t = time.perf_counter()
+    out = fn(*args)
+    jax.block_until_ready(out)
+    return out, time.perf_counter() - t
+
+
+def run_brax_sac(a) -> dict:
+    patched = install_brax_shim()
+    import functools
+
+    from brax.training.agents.sac import networks as brax_sac_networks
+    from brax.training.agents.sac import train as brax_sac
+
+    if a.env in envs_lib.BRAX_ENVS:
+        from anstep_jax import envs_brax
+
+        env, episode = envs_brax.make_brax_env(a.env), a.episode_length
+    else:
+        env, episode = gymnax_as_brax_env(a.env)
+    times, returns = [], []
+    t0 = time.perf_counter()
+
+    def progress(step, metrics):
+        times.append((int(step), time.perf_counter() - t0))
+        if "eval/episode_reward" in metrics:
+            returns.append((int(step), float(metrics["eval/episode_reward"])))
+
+    brax_sac.train(
+        environment=env, num_timesteps=a.steps, episode_length=episode, num_envs=a.num_envs,
+        num_eval_envs=a.eval_episodes, learning_rate=a.lr, discounting=a.gamma, seed=0,
+        batch_size=a.batch_size, num_evals=a.num_evals, normalize_observations=True,
+        reward_scaling=1.0, tau=0.005, min_replay_size=a.learning_starts,
+        max_replay_size=a.buffer_size, grad_updates_per_step=a.updates_per_iter,
+        deterministic_eval=True, progress_fn=progress, max_devices_per_host=1,
+        network_factory=functools.partial(brax_sac_networks.make_sac_networks,
+                                          hidden_layer_sizes=(a.hidden,) * 2),
+    )
+    wall = time.perf_counter() - t0
+    # Throughput between the first evaluation after training began and the last.
+    sps = math.nan
+    if len(times) >= 3:
+        (s1, t1), (s2, t2) = times[1], times[-1]
+        sps = (s2 - s1) / max(t2 - t1, 1e-9)
+    return dict(name="brax SAC (1-step)", wall_s=wall, env_steps=a.steps, steps_per_s=sps,
+                first_eval_s=times[1][1] if len(times) > 1 else math.nan,
+                final_return=returns[-1][1] if returns else math.nan, shim=",".join(patched) or "none")
+
+
+def our_config(a, **kw) -> sac.SACConfig:
+    base = dict(env=a.env, episode_length=a.episode_length, num_envs=a.num_envs,
+                batch_size=a.batch_size, updates_per_iter=a.updates_per_iter, lr=a.lr,
+                gamma=a.gamma, buffer_size=a.buffer_size, learning_starts=a.learning_starts,
+                steps=a.steps, eval_every=max(a.num_envs, a.steps // a.num_evals),
+                eval_episodes=a.eval_episodes, hidden=a.hidden, progress=False,
+                n_max=32, decay=a.decay, decay_unit=a.decay_unit, target_entropy_scale=a.target_entropy_scale)
+    base.update(kw)
+    return sac.SACConfig(**base)
+
+
+def run_ours(a, name, seeds=1, **kw) -> dict:
+    cfg = our_config(a, **kw)
+    trainer = sac.make_trainer(cfg)
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    variant = trainer.variant
+    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None)))
+    chunk_fn = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None, None)), donate_argnums=0)
+    t0 = time.perf_counter()
+    state = init(keys, variant)
+    chunk_times, evals = [], []
+    for c in range(trainer.num_chunks):
+        t = time.perf_counter()
+        state, m = chunk_fn(state, variant, c)
+        jax.block_until_ready(m)
+        chunk_times.append(time.perf_counter() - t)
+        evals.append(float(np.mean(np.asarray(m["eval_return"]))))
+        n_eff = float(np.mean(np.asarray(m["mean_n_effective"])))
+    wall = time.perf_counter() - t0
+    steady = chunk_times[1:] if len(chunk_times) > 1 else chunk_times
+    sps = trainer.steps_per_chunk * seeds / (sum(steady) / len(steady))
+    return dict(name=name, wall_s=wall, env_steps=trainer.steps_per_chunk * trainer.num_chunks,
+                steps_per_s=sps, first_eval_s=chunk_times[0] + 0.0, final_return=evals[-1],
+                seeds=seeds, mean_n_effective=n_eff)
+
+
+def run_floor(a) -> list[dict]:
+    """Random actions through our adapter (with fresh resets), and the raw brax step, 100-step scans."""
+    rows = []
+    env = sac.make_env_for(our_config(a))
+    n = a.num_envs
+    T = 100
+
+    @jax.jit
+    def adapter_roll(state, key):
+        def body(s, k):
+            k1, k2 = jax.random.split(k)
+            act = jax.random.uniform(k1, (n, env.num_actions), minval=env.action_low, maxval=env.action_high)
+            s, st = jax.vmap(env.step)(jax.random.split(k2, n), s, act)
+            return s, st.reward
+        return jax.lax.scan(body, state, jax.random.split(key, T))
+
+    _, state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    (state, _), c = timed(adapter_roll, state, jax.random.PRNGKey(1))
+    reps = 5
+    t = time.perf_counter()
+    for i in range(reps):
+        state, r = adapter_roll(state, jax.random.PRNGKey(2 + i))
+    jax.block_until_ready(r)
+    dt = (time.perf_counter() - t) / reps
+    rows.append(dict(name="simulator: our adapter, random actions", wall_s=dt, env_steps=n * T,
+                     steps_per_s=n * T / dt, first_eval_s=c, final_return=math.nan))
+    if env.family == "brax":
+        from anstep_jax import envs_brax
+
+        benv = envs_brax.make_brax_env(a.env)
+
+        @jax.jit
+        def raw_roll(bs, key):
+            def body(s, k):
+                act = jax.random.uniform(k, (n, env.num_actions), minval=-1, maxval=1)
+                s = jax.vmap(benv.step)(s, act)
+                return s, s.reward
+            return jax.lax.scan(body, bs, jax.random.split(key, T))
+
+        bs = jax.jit(jax.vmap(benv.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+        (bs, _), c = timed(raw_roll, bs, jax.random.PRNGKey(1))
+        t = time.perf_counter()
+        for i in range(reps):
+            bs, r = raw_roll(bs, jax.random.PRNGKey(2 + i))
+        jax.block_until_ready(r)
+        dt = (time.perf_counter() - t) / reps
+        rows.append(dict(name="simulator: raw brax step (no reset)", wall_s=dt, env_steps=n * T,
+                         steps_per_s=n * T / dt, first_eval_s=c, final_return=math.nan))
+    return rows
+
+
+def run_update_costs(a) -> list[dict]:
+    """Seconds per gradient update for each target on a full synthetic buffer."""
+    rows = []
+    variants = [("n=1", dict(target="nstep", n=1)),
+                ("adaptive n_max=32", dict(target="adaptive", n_max=32)),
+                ("adaptive n_max=128", dict(target="adaptive", n_max=128)),
+                ("retrace T=32", dict(target="retrace", trace_length=32))]
+    K = a.update_reps
+    for name, kw in variants:
+        cfg = our_config(a, **kw)
+        learner = sac.make_learner(cfg)
+        tr = learner.trainer
+        state = jax.jit(tr.init)(jax.random.PRNGKey(0), tr.variant)
+        buf = state.buffer
+        rng = np.random.default_rng(0)
+        data = {k: jnp.asarray(rng.normal(size=v.shape).astype(np.float32)).astype(v.dtype)
+                if v.dtype != jnp.bool_ else jnp.zeros(v.shape, bool) for k, v in buf.data.items()}
+        data["action"] = jnp.tanh(data["action"])
+        data["truncated"] = jnp.zeros_like(data["truncated"]).at[:, 999::1000].set(True)
+        state = state.replace(buffer=buf.replace(data=data, size=jnp.int32(buf.capacity)),
+                              update_count=jnp.int32(10_000))
+
+        def many_updates(state, key, variant, update=learner.update):
+            def body(s, step_key):
+                s, m = update(s, variant, step_key)
+                return s, m["loss"]
+
+            return jax.lax.scan(body, state, jax.random.split(key, K))
+
+        many = jax.jit(many_updates)
+
+        (_, _), c = timed(many, state, jax.random.PRNGKey(1), tr.variant)
+        (_, loss), dt = timed(many, state, jax.random.PRNGKey(2), tr.variant)
+        rows.append(dict(name=f"update: {name}", wall_s=dt / K, env_steps=0, steps_per_s=math.nan,
+                         first_eval_s=c, final_return=math.nan,
+                         target_net_evals_per_sample=learner.target_evals,
+                         us_per_update=1e6 * dt / K))
+    return rows
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="tiny CPU run on Pendulum-v1")
+    p.add_argument("--env", default=None)
+    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--out", default="")
+    p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,floor,seeds,updates")
+    p.add_argument("--seed-steps", type=int, default=None, help="steps of the 1-vs-8-seed comparison")
+    a = p.parse_args(argv)
+    if a.quick:
+        defaults = dict(env="Pendulum-v1", steps=4000, num_envs=8, batch_size=64, updates_per_iter=4,
+                        buffer_size=8192, learning_starts=512, eval_episodes=4, num_evals=4,
+                        hidden=32, episode_length=200, seed_steps=2000, update_reps=20)
+    else:
+        defaults = dict(env="halfcheetah", steps=300_000, num_envs=128, batch_size=512,
+                        updates_per_iter=64, buffer_size=1_048_576, learning_starts=8192,
+                        eval_episodes=128, num_evals=10, hidden=256, episode_length=1000,
+                        seed_steps=30_000, update_reps=200)
+    for k, v in defaults.items():
+        if getattr(a, k, None) is None:
+            setattr(a, k, v)
+    a.lr, a.gamma, a.decay, a.decay_unit, a.target_entropy_scale = 6e-4, 0.99, 0.25, "buffer", 0.5
+    skip = set(filter(None, a.skip.split(",")))
+    rows = []
+    print(f"devices: {jax.devices()}  env {a.env}  steps {a.steps}", flush=True)
+    def add(new):
+        new = new if isinstance(new, list) else [new]
+        rows.extend(new)
+        for r in new:
+            print(r, flush=True)
+
+    if "brax" not in skip:
+        add(run_brax_sac(a))
+    if "ours" not in skip:
+        add(run_ours(a, "ours n=1", target="nstep", n=1))
+        add(run_ours(a, "ours adaptive (n_max 32)", target="adaptive"))
+    if "floor" not in skip:
+        add(run_floor(a))
+    if "seeds" not in skip:
+        b = argparse.Namespace(**vars(a))
+        b.steps, b.num_evals = a.seed_steps, 2
+        for s in (1, 8):
+            add(run_ours(b, f"ours n=1, {s} seed(s) vmapped, {b.steps} steps", seeds=s,
+                         target="nstep", n=1, eval_episodes=1))
+    if "updates" not in skip:
+        add(run_update_costs(a))
+
+    ref = next((r["steps_per_s"] for r in rows if r["name"].startswith("brax SAC")), math.nan)
+    floor = next((r["steps_per_s"] for r in rows if r["name"].startswith("simulator: our")), math.nan)
+    upd1 = next((r["wall_s"] for r in rows if r["name"] == "update: n=1"), math.nan)
+    print(f"\n### SAC benchmark: {a.env}, {a.num_envs} envs, batch {a.batch_size}, "
+          f"{a.updates_per_iter} updates/iter, {a.steps} steps; {jax.devices()[0].device_kind}\n")
+    print("| run | wall s | first chunk / compile s | env steps/s | vs brax SAC | vs simulator | final eval | us/update | vs n=1 | target fwd/sample |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        sps = r["steps_per_s"]
+        us = r.get("us_per_update", math.nan)
+        print(f"| {r['name']} | {r['wall_s']:.4g} | {r['first_eval_s']:.3g} | {sps:.4g} | "
+              f"{sps / ref:.2f} | {sps / floor:.3f} | {r['final_return']:.1f} | {us:.4g} | "
+              f"{(r['wall_s'] / upd1) if us == us else math.nan:.2f} | {r.get('target_net_evals_per_sample', '')} |")
+    if a.out:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        meta = dict(device=str(jax.devices()[0]), device_kind=jax.devices()[0].device_kind,
+                    jax=jax.__version__, host=platform.node(), date=time.strftime("%Y-%m-%d %H:%M"),
+                    argv=sys.argv, config={k: v for k, v in vars(a).items()},
+                    matmul_precision=os.environ.get("JAX_DEFAULT_MATMUL_PRECISION", "default"))
+        (out / "results.json").write_text(json.dumps(dict(meta=meta, rows=rows), indent=1, default=str))
+        keys = sorted({k for r in rows for k in r})
+        with open(out / "results.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(rows)
+        print(f"\nwrote {out / 'results.json'} and {out / 'results.csv'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,26 @@
+# DQN on Freeway-MinAtar: adaptive n vs n = 3 vs n = 1, 8 seeds each, one compiled program.
+# Regenerate: python experiments/sweep.py experiments/configs/minatar_freeway.yaml --out runs/minatar/freeway
+agent: dqn
+config:
+  env: Freeway-MinAtar
+  steps: 5000000
+  seeds: 8
+  num_envs: 10
+  buffer_size: 100000
+  batch_size: 128
+  lr: 0.00025
+  updates_per_iter: 1
+  learning_starts: 5000
+  target_update_every: 10000
+  epsilon_start: 1.0
+  epsilon_end: 0.1
+  epsilon_fraction: 0.02      # 100k of 5M steps, as Young & Tian (2019)
+  eval_every: 100000
+  eval_episodes: 16
+  eval_epsilon: 0.0
+  gamma: 0.99
+  checkpoint_every: 10
+variants:
+  - {label: adaptive, target: adaptive, n_max: 8, decay: 0.25, decay_unit: buffer}
+  - {label: n=3, target: nstep, n: 3}
+  - {label: n=1, target: nstep, n: 1}

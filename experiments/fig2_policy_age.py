@@ -1,0 +1,65 @@
+"""Paper Figure 2: policy age predicts off-policyness E_mu |log pi(a|s) - log mu(a|s)|.
+
+Trains the tabular agent, then for replayed samples compares the current target policy's
+log-probability of the stored action with the stored behaviour log-probability ``log_mu``,
+bucketed by policy age, with a linear fit and its R^2.
+
+    python experiments/fig2_policy_age.py --quick --out runs/fig2
+
+Writes fig2_policy_age.png, fig2_policy_age.csv and fig2_summary.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="runs/fig2")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=None)
+    args = p.parse_args(argv)
+    from anstep_jax.analysis import interfaces, pipeline
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    cfg = pipeline.tabular_config(args.quick, **({} if args.steps is None else dict(steps=args.steps)))
+    settings = pipeline.AnalysisSettings.quick() if args.quick else pipeline.AnalysisSettings()
+    state, metrics = pipeline.train_snapshot(cfg, args.seed)
+    model = interfaces.tabular_model(cfg)
+    rows, fit = pipeline.divergence_table(model, state.q, state.buffer, state.update_count,
+                                          settings, "tabular")
+    pipeline.write_csv(out / "fig2_policy_age.csv", rows)
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    x = [r["age"] for r in rows]
+    ax.errorbar(x, [r["abs_log_ratio"] for r in rows], yerr=[r["abs_log_ratio_se"] for r in rows],
+                fmt="o", ms=4, label="tabular")
+    bf = fit["bucket_fit"]
+    ax.plot(x, [r["fit"] for r in rows], "-", label=f"linear fit, R^2={bf['r2']:.2f}")
+    ax.set_xlabel("policy age (updates)")
+    ax.set_ylabel("E_mu |log pi(a|s) - log mu(a|s)|")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig2_policy_age.png", dpi=110)
+    plt.close(fig)
+    summary = dict(agent="tabular", quick=args.quick, steps=cfg.steps,
+                   final_eval_return=float(metrics["eval_return"][-1]), **fit,
+                   wall_s=time.time() - t0)
+    (out / "fig2_summary.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2))
+    return summary
+
+
+if __name__ == "__main__":
+    main()

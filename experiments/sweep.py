@@ -1,0 +1,94 @@
+"""One command per experiment cell: seeds x target variants of one task in ONE compiled program.
+
+Variants that differ only in data (fixed n, n_max, decay) share the program (n is data, the
+window is the largest n); Retrace needs its own file.
+
+    python experiments/sweep.py experiments/configs/minatar_breakout.yaml --out runs/minatar/breakout
+    python experiments/sweep.py CONFIG --out DIR --steps 200000 --seeds 2     # a smaller budget
+
+A config file (YAML, read with ``yaml.safe_load``, or JSON) holds::
+
+    agent: dqn                     # dqn | sac | tabular
+    config: {env: ..., steps: ..., seeds: 8, ...}   # fields of the agent's config dataclass
+    variants:                      # each: a label and target fields that override config
+      - {label: adaptive, target: adaptive, n_max: 8, decay: 0.25}
+      - {label: n=3, target: nstep, n: 3}
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import sys
+
+from anstep_jax.agents.common import target_params
+from anstep_jax.cli import AGENTS
+from anstep_jax.config import ConfigError, from_dict, load_file
+
+TARGET_FIELDS = {"target", "n", "n_max", "decay", "decay_unit", "trace_length", "retrace_lambda"}
+
+
+def build(spec: dict, overrides: dict):
+    agent = spec.get("agent")
+    if agent not in AGENTS:
+        raise ConfigError(f"agent must be one of {', '.join(AGENTS)}, got {agent!r}")
+    module_name, cls_name, _ = AGENTS[agent]
+    mod = importlib.import_module(module_name)
+    cls = getattr(mod, cls_name)
+    base = from_dict(cls, {**spec.get("config", {}), **overrides})
+    variants_spec = spec.get("variants") or [{"label": base.target}]
+    from anstep_jax import run as run_lib
+
+    variants, windows, kinds = [], [], set()
+    for v in variants_spec:
+        v = dict(v)
+        label = str(v.pop("label", ""))
+        bad = set(v) - TARGET_FIELDS
+        if bad:
+            raise ConfigError(f"variant {label!r}: only target fields may vary, not {sorted(bad)}")
+        c = from_dict(cls, {**base.to_dict(), **v})
+        kinds.add(c.target == "retrace")
+        windows.append(c.window)
+        buffer_size = getattr(c, "buffer_size", 1)
+        variants.append(run_lib.Variant(label or c.target,
+                                        target_params(c, buffer_size, getattr(c, "updates_per_iter", 1))))
+    if len(kinds) > 1:
+        raise ConfigError("Retrace variants need their own sweep file (a different program)")
+    if len({v.label for v in variants}) != len(variants):
+        raise ConfigError("variant labels must be unique")
+    base = dataclasses.replace(base, target="retrace" if kinds == {True} else base.target)
+    return agent, mod, base, variants, max(windows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("spec", help="sweep file (YAML or JSON)")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--steps", type=int, help="override environment steps per seed")
+    ap.add_argument("--seeds", type=int, help="override seeds per variant")
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--overwrite", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        spec = load_file(args.spec)
+        overrides = {"out": args.out, "resume": args.resume, "overwrite": args.overwrite}
+        if args.steps:
+            overrides["steps"] = args.steps
+        if args.seeds:
+            overrides["seeds"] = args.seeds
+        agent, mod, base, variants, window = build(spec, overrides)
+        from anstep_jax import run as run_lib
+
+        summary = run_lib.run(agent, base, mod.make_trainer, variants=variants, window=window)
+    except ConfigError as e:
+        print(f"sweep: error: {e}", file=sys.stderr)
+        return 2
+    for label, finals in summary["final_return_by_variant"].items():
+        print(f"{label}: final eval return {sum(finals) / len(finals):.2f} over {len(finals)} seeds")
+    print(f"wall {summary['wall_s']} s, {summary['sps']} env steps/s over all rows")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

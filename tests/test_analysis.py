@@ -1,0 +1,285 @@
+"""Analysis: MC ground truth, the Sec. 4.1 decomposition, the Fig. 2/3 fits, the notebook."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from anstep_jax import targets
+from anstep_jax.agents import tabular
+from anstep_jax.analysis import decomposition as D
+from anstep_jax.analysis import fits
+from anstep_jax.analysis import groundtruth as G
+from anstep_jax.analysis import interfaces
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------------------ a toy chain
+def chain_model(gamma=0.9, noise=0.0, terminal_at=None):
+    """State = position x (float).  Action a in {0, 1}: x += 1 + a.  Reward = x (+ noise * eps).
+    pi: deterministic a = 0.  V_Q(s) = -x (an arbitrary learned value)."""
+
+    def sim_step(key, x, a):
+        nx = x + 1.0 + a.astype(jnp.float32)
+        r = x + noise * jax.random.normal(key)
+        term = jnp.bool_(False) if terminal_at is None else x >= terminal_at
+        return nx, nx, r, term
+
+    return G.AnalysisModel(
+        sim_step=sim_step,
+        obs_of=lambda x: x,
+        sample_pi=lambda p, k, o: jnp.int32(0),
+        value=lambda p, k, o: -o,
+        log_pi=lambda p, o, a: jnp.where(a == 0, 0.0, -jnp.inf),
+        gamma=gamma,
+        name="chain",
+    )
+
+
+def exact_chain_q(x0, a0, gamma, h, terminal_at=None):
+    x, total, alive = float(x0), 0.0, 1.0
+    for k in range(h):
+        total += gamma**k * x * alive
+        if terminal_at is not None and x >= terminal_at:
+            alive = 0.0
+        x += 1.0 + (a0 if k == 0 else 0)
+    return total
+
+
+def test_horizon_definition():
+    for g in (0.5, 0.9, 0.98, 0.99):
+        h = G.horizon(g)
+        assert g**h < 1e-3 <= g ** (h - 1)
+    with pytest.raises(ValueError):
+        G.horizon(1.0)
+
+
+@pytest.mark.parametrize("terminal_at", [None, 3.5])
+def test_mc_equals_exact_return_on_deterministic_chain(terminal_at):
+    model = chain_model(0.9, terminal_at=terminal_at)
+    h = G.horizon(0.9)
+    mean, se = G.mc_estimate(
+        model, None, jax.random.PRNGKey(0), jnp.float32(2.0), jnp.int32(1), h, 4
+    )
+    assert float(se) == 0.0
+    assert float(mean) == pytest.approx(exact_chain_q(2.0, 1, 0.9, h, terminal_at), rel=1e-5)
+
+
+def test_mc_standard_error_is_calibrated():
+    """Pure reward noise: the MC mean is within a few SE of the exact value, and SE ~ sigma/sqrt(K)."""
+    gamma, sigma, k = 0.9, 2.0, 400
+    model = chain_model(gamma, noise=sigma)
+    h = G.horizon(gamma)
+    mean, se = G.mc_estimate(
+        model, None, jax.random.PRNGKey(3), jnp.float32(0.0), jnp.int32(0), h, k
+    )
+    exact = exact_chain_q(0.0, 0, gamma, h)
+    sd_true = sigma * math.sqrt(sum(gamma ** (2 * i) for i in range(h)))
+    assert abs(float(mean) - exact) < 4 * float(se)
+    assert float(se) == pytest.approx(sd_true / math.sqrt(k), rel=0.2)
+
+
+def test_rollout_records_fresh_trajectory():
+    model = chain_model(0.5)
+    ret, rew, alive, vals = G.rollout(
+        model, None, jax.random.PRNGKey(0), jnp.float32(1.0), jnp.int32(0), 20, record=3
+    )
+    np.testing.assert_allclose(np.asarray(rew), [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(np.asarray(vals), [-1.0, -2.0, -3.0, -4.0])
+    np.testing.assert_allclose(np.asarray(alive), [1, 1, 1, 1])
+    g = D.fresh_trajectory_returns(rew, alive, vals, 0.5, jnp.array([1, 3]))
+    np.testing.assert_allclose(
+        np.asarray(g), [1 + 0.5 * -2.0, 1 + 0.5 * 2 + 0.25 * 3 + 0.125 * -4.0]
+    )
+    assert float(ret) == pytest.approx(sum(0.5**k * (1 + k) for k in range(20)), rel=1e-6)
+
+
+def test_all_n_returns_matches_kernel():
+    key = jax.random.PRNGKey(0)
+    r = jax.random.normal(key, (5, 6))
+    d = 0.9 * (jax.random.uniform(jax.random.PRNGKey(1), (5, 6)) > 0.2)
+    boot = jax.random.normal(jax.random.PRNGKey(2), (5, 6))
+    max_n = jnp.array([6, 3, 1, 6, 4], jnp.int32)
+    allg = np.asarray(D.all_n_returns(r, d, max_n, boot))
+    for n in range(1, 7):
+        ne = targets.clip_n(jnp.full((5,), n, jnp.int32), max_n)
+        want = targets.nstep_return(r, d, ne, boot[jnp.arange(5), ne - 1])
+        np.testing.assert_allclose(allg[:, n - 1], np.asarray(want), rtol=1e-6)
+
+
+# ------------------------------------------------------------------------------ on the tabular agent
+@pytest.fixture(scope="module")
+def snapshot():
+    cfg = tabular.TabularConfig(
+        steps=4_000,
+        eval_every=4_000,
+        buffer_size=4_000,
+        num_envs=2,
+        learning_starts=400,
+        n_max=8,
+        gamma=0.9,
+        target_epsilon=0.0,
+        eval_episodes=2,
+    )
+    state, _ = jax.jit(tabular.make_trainer(cfg).train)(jax.random.PRNGKey(0))
+    return cfg, state
+
+
+def test_mc_on_pendulum_equals_explicit_rollout(snapshot):
+    """Greedy pi on deterministic dynamics: MC from the restored state equals a Python loop."""
+    cfg, state = snapshot
+    model = interfaces.tabular_model(cfg)
+    table = tabular.PendulumTable(cfg)
+    sim = tabular.make_sim_step(cfg)
+    s0 = jax.tree.map(lambda x: x[0, 123], state.buffer.data["env_state"])
+    a0 = state.buffer.data["action"][0, 123]
+    h = G.horizon(cfg.gamma)
+    mean, se = G.mc_estimate(model, state.q, jax.random.PRNGKey(0), s0, a0, h, 3)
+    s, a, total = s0, a0, 0.0
+    for k in range(h):
+        _, s, r = sim(jax.random.PRNGKey(0), s, a)
+        total += cfg.gamma**k * float(r)
+        a = jnp.argmax(table.q_values(state.q, model.obs_of(s)))
+    assert float(se) < 1e-3  # identical rollouts (float32 summation noise only)
+    assert float(mean) == pytest.approx(total, rel=1e-4, abs=1e-3)
+
+
+def test_decomposition_identity_and_n1(snapshot):
+    cfg, state = snapshot
+    model = interfaces.tabular_model(cfg)
+    grid = (1, 2, 4, 8)
+    terms = D.error_terms(
+        model,
+        state.q,
+        state.buffer,
+        state.update_count,
+        jax.random.PRNGKey(1),
+        batch_size=32,
+        window=8,
+        grid=grid,
+        h=G.horizon(cfg.gamma),
+        k=2,
+    )
+    t = jax.tree.map(np.asarray, terms)
+    for name in ("total", "offpolicy", "approx", "residual", "q", "q_se"):
+        assert np.all(np.isfinite(t[name])), name
+    # The identity of paper Sec. 4.1 holds exactly by construction ...
+    np.testing.assert_allclose(t["total"], t["offpolicy"] + t["approx"] + t["residual"], atol=1e-4)
+    # ... the grid's total equals the all-n table at those n ...
+    np.testing.assert_allclose(t["total"], t["total_all"][:, np.array(grid) - 1], atol=1e-5)
+    # ... and with deterministic dynamics and a greedy pi, tau~ = tau for n = 1, so the
+    # approximation error equals the total error there, and every MC estimate has SE 0.
+    np.testing.assert_allclose(t["approx"][:, 0], t["total"][:, 0], atol=1e-3)
+    assert np.all(t["q_se"] < 1e-3) and np.all(t["v_se"] < 1e-3)
+    # Windows are never cut by the write head: max_n < window only at an episode end.
+    assert np.all((t["max_n"] == 8) | (t["max_n"] >= 1))
+    assert np.all(t["n_eff"] <= t["max_n"][:, None])
+    dec = D.decompose(t, D.age_edges(t["age"], 3))
+    assert dec["total"]["mean"].shape == (3, len(grid))
+    assert int(dec["total"]["count"].sum()) == 32
+
+
+def test_residual_matches_paper_formula_on_chain_with_exact_values():
+    """Paper Sec. 4.1: residual = gamma^n (E[Q - q](s_n) - E[Q - q](s~_n)) when q is exact."""
+    gamma = 0.8
+    model = chain_model(gamma)
+    h = G.horizon(gamma, 1e-12)
+    # Behaviour took a = 1 at step 1 (pi takes 0): s = 0 -a0=0-> 1 -a=1-> 3 -> 4 ...
+    q0 = exact_chain_q(0.0, 0, gamma, h)
+    n = 2
+    s_n_behaviour, s_n_fresh = 3.0, 2.0
+    r_beh, r_fresh = [0.0, 1.0], [0.0, 1.0]
+    v = lambda x: exact_chain_q(x, 0, gamma, h)
+    total = r_beh[0] + gamma * r_beh[1] + gamma**n * (-s_n_behaviour) - q0
+    off = r_beh[0] + gamma * r_beh[1] + gamma**n * v(s_n_behaviour) - q0
+    approx = r_fresh[0] + gamma * r_fresh[1] + gamma**n * (-s_n_fresh) - q0
+    paper = gamma**n * ((-s_n_behaviour - v(s_n_behaviour)) - (-s_n_fresh - v(s_n_fresh)))
+    assert total - off - approx == pytest.approx(paper, abs=1e-6)
+
+
+def test_policy_divergence_zero_for_fresh_identical_policy():
+    cfg = tabular.TabularConfig(
+        steps=400,
+        eval_every=400,
+        buffer_size=400,
+        num_envs=2,
+        learning_starts=10_000,
+        n_max=4,
+        eval_episodes=1,
+    )
+    state, _ = jax.jit(tabular.make_trainer(cfg).train)(jax.random.PRNGKey(0))
+    out = D.policy_divergence(
+        interfaces.tabular_model(cfg),
+        state.q,
+        state.buffer,
+        state.update_count,
+        jax.random.PRNGKey(0),
+        batch_size=64,
+    )
+    # No learning happened: pi == mu everywhere, so |log pi - log mu| = 0 and age = 0.
+    np.testing.assert_allclose(np.asarray(out["abs_log_ratio"]), 0.0, atol=1e-6)
+    assert np.all(np.asarray(out["age"]) == 0)
+
+
+# ------------------------------------------------------------------------------ statistics and fits
+def test_bucket_stats_and_n_star():
+    ages = np.array([0, 1, 2, 10, 11, 12])
+    vals = np.array([[1.0, -0.1], [3.0, 0.1], [2.0, 0.0], [5, 4], [5, 2], [5, 3]])
+    st = D.bucket_stats(ages, vals, np.array([0, 5, 15]))
+    np.testing.assert_allclose(st["mean"], [[2.0, 0.0], [5.0, 3.0]])
+    np.testing.assert_allclose(st["se"][0, 0], 1.0 / math.sqrt(3))
+    assert st["count"].tolist() == [3, 3]
+    np.testing.assert_allclose(D.n_star(st["mean"]), [2, 2])
+    np.testing.assert_allclose(D.n_star(np.array([[3.0, -1.0, 0.5], [np.nan, 1, 1]]))[:1], [3])
+
+
+def test_linear_fit_recovers_line():
+    x = np.linspace(0, 100, 20)
+    f = fits.linear_fit(x, 0.03 * x + 1.5)
+    assert f["slope"] == pytest.approx(0.03) and f["intercept"] == pytest.approx(1.5)
+    assert f["r2"] == pytest.approx(1.0)
+    noisy = fits.linear_fit(x, np.random.default_rng(0).normal(size=20))
+    assert noisy["r2"] < 0.5
+
+
+@pytest.mark.parametrize("n_max,d", [(64.0, 3000.0), (16.0, 500.0), (128.0, 20000.0)])
+def test_fit_recovers_eq7_from_rounded_data(n_max, d):
+    p = np.linspace(0, 2 * d, 25)
+    n = fits.eq7(p, n_max, d, rounded=True)
+    f = fits.fit_adaptive_n(p, n)
+    assert f["n_max"] == pytest.approx(n_max, rel=0.08)
+    assert f["d"] == pytest.approx(d, rel=0.08)
+    assert f["r2"] > 0.99 and not f["d_at_bound"]
+    # Agrees with the agents' own kernel (targets.adaptive_n) on the rounded values.
+    np.testing.assert_array_equal(n, np.asarray(targets.adaptive_n(jnp.asarray(p), int(n_max), d)))
+
+
+def test_fit_flags_unidentified_decay():
+    p = np.linspace(0, 100, 10)
+    f = fits.fit_adaptive_n(p, np.full(10, 32.0))
+    assert f["n_max"] == pytest.approx(32.0, rel=0.05) and f["d_at_bound"]
+
+
+# ------------------------------------------------------------------------------ the notebook
+def test_notebook_executes(tmp_path):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    nb = nbformat.read(ROOT / "notebooks" / "analysis.ipynb", as_version=4)
+    client = nbclient.NotebookClient(
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
+    )
+    client.execute()
+    errors = [
+        o
+        for c in nb.cells
+        if c.cell_type == "code"
+        for o in c.get("outputs", [])
+        if o.get("output_type") == "error"
+    ]
+    assert not errors

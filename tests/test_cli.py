@@ -1,0 +1,157 @@
+"""The ``anstep`` command: help lists every flag with its default, bad input exits 2 in one line,
+``plot``/``compare`` work on run directories.
+
+Runs are made with the fake agent of tests/test_run.py (same Trainer protocol, compiles in about a
+second), so this module compiles no real agent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from anstep_jax import cli
+from anstep_jax import run as run_lib
+
+try:
+    from tests import test_run as fake
+except ImportError:  # pragma: no cover - tests/ on sys.path
+    import test_run as fake
+
+PY = sys.executable
+
+
+def _help(capsys, *argv) -> str:
+    with pytest.raises(SystemExit) as e:
+        cli.main([*argv, "--help"])
+    assert e.value.code == 0
+    return capsys.readouterr().out
+
+
+def _exit_code(fn) -> int:
+    try:
+        return fn()
+    except SystemExit as e:
+        return e.code
+
+
+def test_top_level_help_lists_commands_without_importing_agents():
+    code = ("import sys; from anstep_jax import cli\n"
+            "try:\n    cli.main(['--help'])\nexcept SystemExit as e:\n    assert e.code == 0\n"
+            "heavy = [m for m in sys.modules if m.startswith('anstep_jax.agents.') or m in "
+            "('brax', 'mujoco', 'gymnax', 'optax', 'orbax.checkpoint', 'matplotlib')]\n"
+            "assert not heavy, heavy\n")
+    out = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    for name in ("dqn", "sac", "tabular", "demo", "plot", "compare"):
+        assert f"    {name}" in out.stdout
+    assert "exit codes" in out.stdout
+    assert "warp" not in out.stdout + out.stderr
+
+
+@pytest.mark.parametrize("agent", list(cli.AGENTS))
+def test_agent_help_lists_every_field_and_default(capsys, agent):
+    module, cls_name, _ = cli.AGENTS[agent]
+    try:
+        cls = getattr(cli.import_agent(agent), cls_name)
+    except (ImportError, AttributeError) as e:
+        pytest.skip(f"{agent} not importable here: {e}")
+    text = " ".join(_help(capsys, agent).split())  # unwrap argparse's line breaks
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        assert flag in text, flag
+        assert f"(default: {f.default!r})" in text, (flag, f.default)
+    assert "warp" not in text
+
+
+def test_sac_help_has_no_warp_noise():
+    out = subprocess.run([sys.executable, "-m", "anstep_jax.cli", "sac", "--help"],
+                         capture_output=True, text=True, timeout=120)
+    if "not available" in out.stderr:
+        pytest.skip(out.stderr)
+    assert out.returncode == 0, out.stderr
+    assert "--env" in out.stdout and "(default:" in out.stdout
+    assert "Failed to import" not in out.stdout + out.stderr
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["dqn", "--stepz", "10", "--out", "x"], "unrecognized arguments: --stepz"),
+    (["dqn", "--step", "10", "--out", "x"], "unrecognized arguments: --step"),  # no abbreviations
+    (["nope"], "invalid choice: 'nope'"),
+    (["dqn", "--lr", "abc", "--out", "x"], "--lr: not a number"),
+    (["dqn", "--steps", "1.5", "--out", "x"], "--steps: not an integer"),
+    (["dqn", "--target", "bogus", "--out", "x"], "invalid choice: 'bogus'"),
+    (["dqn", "--steps", "0", "--out", "x"], "--steps must be >= 1"),
+    (["dqn", "--seeds", "-1", "--out", "x"], "--seeds must be >= 1"),
+    (["dqn", "--gamma", "1.5", "--out", "x"], "--gamma must be in (0, 1]"),
+    (["dqn", "--env", "NoSuchEnv-v0", "--out", "x"], "unknown env 'NoSuchEnv-v0'"),
+    (["dqn", "--env", "Pendulum-v1", "--out", "x"], "continuous actions"),
+    (["dqn", "--eval-every", "3", "--out", "x"], "--eval-every (3) must be >= --num-envs"),
+    (["dqn", "--batch-size", "100000", "--out", "x"], "exceeds --buffer-size"),
+    (["dqn", "--resume", "--overwrite", "--out", "x"], "exclude each other"),
+    (["dqn"], "--out DIR is required"),
+    (["plot", "no/such/run"], "not a run directory"),
+    (["compare", "no/such/run"], "not a run directory"),
+])
+def test_bad_input_exits_2_with_one_line(tmp_path, monkeypatch, capsys, argv, needle):
+    monkeypatch.chdir(tmp_path)
+    assert _exit_code(lambda: cli.main(argv)) == 2
+    cap = capsys.readouterr()
+    err = cap.err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert needle in err, err
+    assert err.startswith("anstep")
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_bad_flag_in_subprocess_is_one_line(tmp_path):
+    out = subprocess.run([str(Path(PY).with_name("anstep")), "dqn", "--no-such-flag"],
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert out.returncode == 2
+    assert out.stderr.strip() == "anstep: error: unrecognized arguments: --no-such-flag"
+    assert out.stdout == ""
+
+
+# ---------------------------------------------------------------------------- plot and compare
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("runs")
+    a, b = base / "run_a", base / "run_b"
+    run_lib.run("fake", fake.FakeConfig(out=str(a), seeds=3, progress=False), fake.make_fake_trainer)
+    run_lib.run("fake", fake.FakeConfig(out=str(b), seeds=3, lr=0.2, target="nstep", n=2,
+                                        progress=False), fake.make_fake_trainer)
+    return a, b
+
+
+def test_plot_two_runs(two_runs, tmp_path, capsys):
+    png = tmp_path / "both.png"
+    assert cli.main(["plot", *map(str, two_runs), "--png", str(png), "--title", "two"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert str(png) in capsys.readouterr().out
+    for run in two_runs:
+        assert (run / "curve.png").stat().st_size > 1000
+
+
+def test_compare_two_runs(two_runs, capsys):
+    assert cli.main(["compare", *map(str, two_runs)]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[0].startswith("| run | variant | seeds |")
+    body = out[2:]
+    assert len(body) == 2
+    assert body[0].startswith("| run_a | adaptive(") and "| 3 | 60 |" in body[0]
+    assert body[1].startswith("| run_b | n=2 |")
+
+
+def test_bootstrap_band_brackets_the_mean():
+    import numpy as np
+
+    from anstep_jax import plotting
+
+    x = np.random.default_rng(0).normal(size=(8, 5))
+    lo, hi = plotting.bootstrap_ci(x)
+    m = x.mean(axis=0)
+    assert np.all(lo <= m) and np.all(m <= hi) and np.all(hi - lo > 0)

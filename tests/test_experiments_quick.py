@@ -1,0 +1,74 @@
+"""Each figure command runs in its --quick setting and writes a sane PNG + CSV (+ summary)."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def read(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def finite(rows, cols):
+    for r in rows:
+        for c in cols:
+            assert math.isfinite(float(r[c])), (c, r)
+
+
+CASES = {
+    "fig1_error_decomposition": (
+        ["fig1_error_decomposition.csv"],
+        ["age", "n", "total", "offpolicy", "approx", "residual", "total_se"],
+    ),
+    "fig2_policy_age": (["fig2_policy_age.csv"], ["age", "abs_log_ratio", "fit"]),
+    "fig3_nstar_fit": (["fig3_nstar_fit.csv"], ["age", "n_star", "error_at_n_star"]),
+    "tpe_search": (["tpe_search.csv"], ["n_max", "d", "objective", "final_return", "auc"]),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(CASES))
+def test_quick(name, tmp_path):
+    mod = load(name)
+    argv = ["--quick", "--out", str(tmp_path)]
+    if name == "tpe_search":
+        argv += ["--trials", "2", "--trials-per-batch", "2", "--seeds", "1"]
+    summary = mod.main(argv)
+    csvs, cols = CASES[name]
+    for c in csvs:
+        rows = read(tmp_path / c)
+        assert rows, c
+        assert set(cols) <= set(rows[0]), (cols, rows[0].keys())
+        finite(rows, cols)
+    pngs = list(tmp_path.glob("*.png"))
+    assert pngs and all(p.stat().st_size > 1000 for p in pngs)
+    assert list(tmp_path.glob("*summary.json"))
+    json.dumps(summary)
+    if name == "fig1_error_decomposition":
+        rows = read(tmp_path / csvs[0])
+        for r in rows:  # the decomposition identity, bucket by bucket
+            s = float(r["offpolicy"]) + float(r["approx"]) + float(r["residual"])
+            assert abs(float(r["total"]) - s) < 1e-3
+    if name == "fig3_nstar_fit":
+        assert all(1 <= int(r["n_star"]) <= 64 for r in read(tmp_path / csvs[0]))
+    if name == "tpe_search":
+        assert summary["total_trials"] >= 2
+        # Resuming the same storage adds to the study instead of starting over.
+        again = mod.main(argv)
+        assert again["total_trials"] >= summary["total_trials"] + 2

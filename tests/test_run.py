@@ -1,0 +1,471 @@
+"""Run directories you can trust: exact resume after SIGKILL, atomic checkpoints, safe failure.
+
+The kill-and-resume test launches the real ``anstep dqn`` three times (an uninterrupted run, a run
+killed with SIGKILL at a random moment after its first checkpoint, and its ``--resume``) and
+requires the final checkpoints (the whole training state: parameters, target parameters,
+optimiser state, replay buffer with stamps, env states, RNG keys, counters) and the learning
+columns of metrics.csv to be identical bit for bit.  The three processes share a JAX persistent
+compilation cache so that only the first one pays the ~30-60 s CPU compile (set
+``ANSTEP_TEST_NO_JAX_CACHE=1`` to make every process compile for itself; the result is the same,
+see docs/runs.md).  Everything else runs in-process on a tiny fake agent that compiles in a
+fraction of a second and follows the same Trainer protocol.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from anstep_jax import cli
+from anstep_jax import run as run_lib
+from anstep_jax.agents.common import Trainer, all_finite, target_params
+from anstep_jax.config import ConfigError, RunConfig, _f
+
+ANSTEP = str(Path(sys.executable).with_name("anstep"))
+TIMING = set(run_lib.TIMING_COLUMNS)
+
+
+# ---------------------------------------------------------------------------- a tiny fake agent
+@dataclass(frozen=True)
+class FakeConfig(RunConfig):
+    """A Trainer-protocol agent that compiles in well under a second (random-walk 'parameters')."""
+
+    steps: int = _f(60, "environment steps per seed")
+    num_envs: int = _f(2, "parallel environments per seed")
+    eval_every: int = _f(10, "environment steps between evaluations")
+    nan_at_chunk: int = _f(-1, "chunk whose update makes the parameters NaN (-1: never)")
+    lr: float = _f(0.1, "step size of the random walk")
+
+
+def make_fake_trainer(config: FakeConfig, window=None) -> Trainer:
+    iters = config.iters_per_eval
+
+    def init(key, variant):  # no jax.random: threefry alone takes seconds to compile on CPU
+        del variant
+        key = jnp.asarray(key, jnp.uint32)
+        w = jnp.sin((key[1].astype(jnp.float32) + 1.0) * jnp.arange(1.0, 13.0)).reshape(4, 3)
+        return dict(params=dict(w=w, b=jnp.zeros(3)), opt=dict(mu=jnp.zeros((4, 3))), key=key,
+                    env_steps=jnp.int32(0), buffer=dict(stamp=jnp.zeros(16, jnp.int32)))
+
+    def run_chunk(state, variant, chunk):
+        def body(s, it):
+            key = s["key"] * jnp.uint32(1664525) + jnp.uint32(1013904223)  # an LCG "RNG"
+            g = jnp.sin(key[0].astype(jnp.float32) * 1e-3 + s["params"]["w"])
+            w = s["params"]["w"] - config.lr * g
+            w = jnp.where(chunk == config.nan_at_chunk, jnp.nan, w)
+            mu = 0.9 * s["opt"]["mu"] + 0.1 * g
+            stamp = s["buffer"]["stamp"].at[it % 16].set(it)
+            s = dict(params=dict(w=w, b=s["params"]["b"] + 0.01), opt=dict(mu=mu), key=key,
+                     env_steps=s["env_steps"] + config.num_envs, buffer=dict(stamp=stamp))
+            return s, jnp.mean(w**2)
+
+        its = chunk * iters + jnp.arange(iters)
+        state, loss = jax.lax.scan(body, state, its)
+        ret = -jnp.sum(state["params"]["w"] ** 2) + variant.n_max
+        metrics = dict(
+            env_steps=state["env_steps"],
+            updates=chunk * iters + iters,
+            eval_return=ret,
+            train_return=ret,
+            mean_n_effective=jnp.float32(variant.n_max),
+            mean_policy_age=jnp.float32(0),
+            loss=jnp.mean(loss),
+            q_mean=jnp.mean(state["params"]["w"]),
+            finite=all_finite((state["params"], loss)),
+        )
+        return state, metrics
+
+    return Trainer(
+        config=config,
+        init=init,
+        run_chunk=run_chunk,
+        num_chunks=config.num_evals,
+        steps_per_chunk=iters * config.num_envs,
+        variant=target_params(config, 16, 1),
+        window=int(window or config.window),
+    )
+
+
+make_trainer = make_fake_trainer  # the name the CLI looks up in an agent module
+
+
+@pytest.fixture
+def fake_cli(monkeypatch):
+    """Register the fake agent as ``anstep fake``."""
+    monkeypatch.setitem(cli.AGENTS, "fake", (__name__, "FakeConfig", "a fake agent for tests"))
+    return lambda *argv: cli.main(["fake", *map(str, argv)])
+
+
+def fake_run(out, **kw):
+    config = FakeConfig(out=str(out), progress=False, **kw)
+    return run_lib.run("fake", config, make_fake_trainer)
+
+
+def leaves_equal(a, b) -> None:
+    fa, ta = jax.tree_util.tree_flatten_with_path(a)
+    fb, tb = jax.tree_util.tree_flatten_with_path(b)
+    assert ta == tb
+    for (path, x), (_, y) in zip(fa, fb, strict=True):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.dtype == y.dtype and x.shape == y.shape, path
+        assert np.array_equal(x, y, equal_nan=True), f"leaf {jax.tree_util.keystr(path)} differs"
+
+
+def learning_rows(run_dir):
+    with (Path(run_dir) / "metrics.csv").open(newline="") as fh:
+        return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(fh)]
+
+
+def snapshot(path: Path) -> dict:
+    return {
+        str(p.relative_to(path)): (p.stat().st_mtime_ns, p.read_bytes() if p.is_file() else None)
+        for p in sorted(path.rglob("*"))
+    }
+
+
+def one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err and len(err.splitlines()) == 1, err
+    return err
+
+
+# ---------------------------------------------------------------------------- kill and resume
+DQN_ARGS = [
+    "--env",
+    "CartPole-v1",
+    "--steps",
+    "12000",
+    "--eval-every",
+    "500",
+    "--num-envs",
+    "4",
+    "--buffer-size",
+    "2000",
+    "--learning-starts",
+    "500",
+    "--checkpoint-every",
+    "1",
+    "--keep",
+    "2",
+    "--seeds",
+    "2",
+    "--no-progress",
+]
+
+
+def _checkpoint_steps(run_dir: Path) -> list[int]:
+    d = run_dir / "checkpoints"
+    return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) if d.is_dir() else []
+
+
+@pytest.mark.slow
+def test_sigkill_and_resume_is_bit_exact(tmp_path):
+    env = dict(os.environ)
+    if not os.environ.get("ANSTEP_TEST_NO_JAX_CACHE"):
+        env.update(
+            JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax-cache"),
+            JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+            JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
+        )
+    ref, victim = tmp_path / "ref", tmp_path / "victim"
+    t0 = time.time()
+    done = subprocess.run(
+        [ANSTEP, "dqn", *DQN_ARGS, "--out", str(ref)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+
+    rng = random.Random()
+    seed = rng.randrange(1 << 30)
+    rng.seed(seed)
+    proc = subprocess.Popen(
+        [ANSTEP, "dqn", *DQN_ARGS, "--out", str(victim)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.time() + 300
+        while not _checkpoint_steps(victim):
+            assert proc.poll() is None, (
+                f"run ended before its first checkpoint: {proc.stderr.read()}"
+            )
+            assert time.time() < deadline, "no checkpoint appeared"
+            time.sleep(0.02)
+        first = _checkpoint_steps(victim)[0]
+        delay = rng.uniform(0.0, 2.0)  # an arbitrary moment: mid-chunk, mid-save, mid-csv-append
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    print(
+        f"kill seed {seed}: killed {delay:.2f}s after checkpoint {first}; "
+        f"checkpoints then {_checkpoint_steps(victim)}"
+    )
+    assert proc.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+    summary = victim / "summary.json"
+    assert not summary.exists() or json.loads(summary.read_text())["status"] != "complete"
+    killed_at = _checkpoint_steps(victim)[-1]
+    assert killed_at < 16
+
+    resumed = subprocess.run(
+        [ANSTEP, "dqn", *DQN_ARGS, "--out", str(victim), "--resume"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"from checkpoint {killed_at}" in resumed.stderr
+
+    state_ref, step_ref = run_lib.restore_checkpoint(ref)
+    state_res, step_res = run_lib.restore_checkpoint(victim)
+    assert step_ref == step_res == 16
+    leaves_equal(state_ref, state_res)
+    rows_ref, rows_res = learning_rows(ref), learning_rows(victim)
+    assert len(rows_ref) == 16 * 2
+    assert rows_ref == rows_res
+    s_ref = json.loads((ref / "summary.json").read_text())
+    s_res = json.loads((victim / "summary.json").read_text())
+    assert s_res["status"] == "complete" and s_res["checkpoint"] == 16
+    assert s_res["final_return"] == s_ref["final_return"]
+    assert s_res["resumes"][0]["from_checkpoint"] == killed_at
+    assert _checkpoint_steps(victim) == [15, 16]  # --keep 2
+    assert time.time() - t0 < 400
+
+
+# ---------------------------------------------------------------------------- resume, in-process
+def test_fake_resume_equals_uninterrupted(tmp_path):
+    ref = fake_run(tmp_path / "ref", checkpoint_every=1, keep=3)
+    part = tmp_path / "part"
+    fake_run(part, checkpoint_every=2, steps=40)  # a shorter run is a different config ...
+    with pytest.raises(ConfigError, match="steps"):
+        fake_run(part, resume=True, checkpoint_every=1)
+    shutil.rmtree(part)
+    fake_run(part, checkpoint_every=1, keep=10)
+    # Turn the finished run into one killed after checkpoint 3 (of 6): drop later checkpoints.
+    for s in (4, 5, 6):
+        shutil.rmtree(part / "checkpoints" / str(s), ignore_errors=True)
+    res = fake_run(part, resume=True, checkpoint_every=1, keep=10)
+    leaves_equal(jax.device_get(ref["state"]), jax.device_get(res["state"]))
+    assert learning_rows(tmp_path / "ref") == learning_rows(part)
+    assert res["resumes"][-1]["from_checkpoint"] == 3
+
+
+def test_half_written_checkpoint_is_ignored(tmp_path):
+    ref = fake_run(tmp_path / "ref", checkpoint_every=1)
+    out = tmp_path / "run"
+    fake_run(out, checkpoint_every=1, keep=3)
+    ckpts = out / "checkpoints"
+    assert _checkpoint_steps(out) == [4, 5, 6]
+    # A save of step 6 killed half-way: orbax writes "<step>.orbax-checkpoint-tmp-<ts>" and renames
+    # it to "<step>" only when complete.  Make step 6 such a leftover, half of its files gone.
+    tmp = ckpts / "6.orbax-checkpoint-tmp-1234567890"
+    (ckpts / "6").rename(tmp)
+    files = sorted(p for p in tmp.rglob("*") if p.is_file())
+    for p in files[: len(files) // 2]:
+        p.unlink()
+    # and a partial metrics line, as from a kill mid-append
+    with (out / "metrics.csv").open("a") as fh:
+        fh.write("5,60,0,adapt")
+    _, latest = run_lib.restore_checkpoint(out)
+    assert latest == 5
+    res = fake_run(out, resume=True, checkpoint_every=1, keep=3)
+    assert res["resumes"][-1]["from_checkpoint"] == 5
+    assert not tmp.exists()  # cleaned up on resume
+    assert _checkpoint_steps(out) == [4, 5, 6]
+    leaves_equal(jax.device_get(ref["state"]), jax.device_get(res["state"]))
+    assert learning_rows(tmp_path / "ref") == learning_rows(out)
+
+
+def test_resume_without_checkpoint_starts_over(tmp_path):
+    out = tmp_path / "run"
+    ref = fake_run(tmp_path / "ref")
+    fake_run(out)
+    shutil.rmtree(out / "checkpoints")  # killed before the first checkpoint
+    res = fake_run(out, resume=True)
+    leaves_equal(jax.device_get(ref["state"]), jax.device_get(res["state"]))
+
+
+def test_keep_and_summary_name_checkpoint(tmp_path):
+    s = fake_run(tmp_path / "run", checkpoint_every=2, keep=2)
+    assert _checkpoint_steps(tmp_path / "run") == [4, 6]
+    assert s["checkpoint"] == 6 and s["checkpoint_dir"] == "checkpoints/6"
+    on_disk = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert on_disk["status"] == "complete" and on_disk["checkpoint"] == 6
+    for f in ("config.json", "metrics.csv", "summary.json", "curve.png"):
+        assert (tmp_path / "run" / f).is_file(), f
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["config"]["keep"] == 2 and "jax" in cfg["versions"]
+    state, step = run_lib.restore_checkpoint(tmp_path / "run", step=4)
+    assert step == 4 and set(state) == {"params", "opt", "key", "env_steps", "buffer"}
+    assert np.asarray(state["env_steps"]).tolist() == [40]
+
+
+def test_metrics_round_trip_float32_exactly(tmp_path):
+    s = fake_run(tmp_path / "run")
+    with (tmp_path / "run" / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    final = np.float32(rows[-1]["eval_return"])
+    assert np.float32(s["final_return"][0]) == final
+    assert str(final) == rows[-1]["eval_return"]
+
+
+# ---------------------------------------------------------------------------- non-finite values
+def test_nonfinite_stops_with_step_and_seed(tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(run_lib.NonFiniteError) as e:
+        fake_run(out, nan_at_chunk=2, checkpoint_every=1, seeds=2, seed=7)
+    msg = str(e.value)
+    assert "env step 30" in msg and "seed 7" in msg and "seed 8" in msg and "checkpoints/2" in msg
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "nonfinite" and summary["checkpoint"] == 2
+    assert summary["message"] == msg
+    state, step = run_lib.restore_checkpoint(out)
+    assert step == 2
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(state["params"]))
+    assert {r["chunk"] for r in learning_rows(out)} == {"0", "1"}
+
+
+def test_nonfinite_exit_code_3(tmp_path, fake_cli, capsys):
+    rc = fake_cli("--out", tmp_path / "run", "--nan-at-chunk", 0, "--no-progress")
+    assert rc == 3
+    err = one_line_error(capsys)
+    assert "env step 10" in err and "seed 0" in err and "checkpoint (none)" in err
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "nonfinite"
+
+
+# ---------------------------------------------------------------------------- bad input
+def test_existing_run_is_never_overwritten(tmp_path, fake_cli, capsys):
+    out = tmp_path / "run"
+    assert fake_cli("--out", out, "--no-progress") == 0
+    capsys.readouterr()
+    before = snapshot(out)
+    assert fake_cli("--out", out, "--no-progress") == 2
+    assert "already holds a run" in one_line_error(capsys)
+    assert fake_cli("--out", out, "--no-progress", "--resume", "--overwrite") == 2
+    one_line_error(capsys)
+    assert fake_cli("--out", out, "--resume", "--lr", 0.2) == 2
+    assert "lr" in one_line_error(capsys)
+    assert fake_cli("--out", out, "--resume", "--seeds", 3) == 2
+    assert "seeds" in one_line_error(capsys)
+    assert snapshot(out) == before
+    # --resume of a finished run computes nothing and leaves the results as they are
+    rows = learning_rows(out)
+    assert fake_cli("--out", out, "--no-progress", "--resume") == 0
+    assert learning_rows(out) == rows
+    assert json.loads((out / "summary.json").read_text())["status"] == "complete"
+    # --overwrite replaces it
+    assert fake_cli("--out", out, "--no-progress", "--overwrite", "--lr", 0.2) == 0
+    assert json.loads((out / "config.json").read_text())["config"]["lr"] == 0.2
+
+
+def test_resume_needs_a_run(tmp_path, fake_cli, capsys):
+    assert fake_cli("--out", tmp_path / "nothing", "--resume") == 2
+    assert "no run to resume" in one_line_error(capsys)
+    assert not (tmp_path / "nothing").exists()
+    (tmp_path / "file").write_text("x")
+    assert fake_cli("--out", tmp_path / "file") == 2
+    one_line_error(capsys)
+
+
+@pytest.mark.parametrize(
+    "name,text,needle",
+    [
+        ("bad.json", '{"steps": 40,', "does not parse"),
+        ("bad.yaml", "steps: [40\nseeds: 2\n", "does not parse"),
+        ("evil.yaml", "steps: !!python/object/apply:os.system ['echo pwned']\n", "does not parse"),
+        ("obj.yaml", "!!python/object:argparse.Namespace {steps: 40}\n", "does not parse"),
+        ("unknown.yaml", "steps: 40\nlearning_rate: 0.1\n", "unknown config field 'learning_rate'"),
+        ("unknown.json", '{"stepz": 40}', "unknown config field 'stepz'"),
+        ("list.yaml", "- 1\n- 2\n", "mapping"),
+        ("type.json", '{"steps": "many"}', "integer"),
+        ("value.yaml", "seeds: 0\n", "--seeds must be >= 1"),
+    ],
+)
+def test_bad_config_file_exits_2(tmp_path, fake_cli, capsys, name, text, needle):
+    f = tmp_path / name
+    f.write_text(text)
+    out = tmp_path / "run"
+    assert fake_cli("--config", f, "--out", out) == 2
+    err = one_line_error(capsys)
+    assert needle in err, err
+    assert not out.exists()
+
+
+def test_good_config_files(tmp_path, fake_cli, capsys):
+    (tmp_path / "c.yaml").write_text("steps: 40\nseeds: 2\nlr: 0.05\n")
+    (tmp_path / "c.json").write_text('{"steps": 40, "seeds": 2, "lr": 0.05}')
+    for name in ("c.yaml", "c.json"):
+        out = tmp_path / name.replace(".", "_")
+        assert (
+            fake_cli("--config", tmp_path / name, "--out", out, "--seeds", 3, "--no-progress") == 0
+        )
+        cfg = json.loads((out / "config.json").read_text())["config"]
+        assert (cfg["steps"], cfg["seeds"], cfg["lr"]) == (40, 3, 0.05)  # flags beat the file
+
+
+# ---------------------------------------------------------------------------- tensorboard, progress
+def test_tensorboard_event_files_or_note(tmp_path, monkeypatch):
+    pytest.importorskip("tensorboardX")
+    s = fake_run(tmp_path / "with", seeds=2)
+    events = list((tmp_path / "with" / "tb").rglob("events.out.tfevents.*"))
+    assert len(events) == 2 and s["tensorboard"] == "tb/"
+    monkeypatch.setitem(sys.modules, "tensorboardX", None)  # as if not installed
+    s = fake_run(tmp_path / "without")
+    assert "tensorboardX is not installed" in s["tensorboard"]
+    assert not (tmp_path / "without" / "tb").exists()
+
+
+class _FakeTTY:
+    def __init__(self):
+        self.text = []
+
+    def isatty(self):
+        return True
+
+    def write(self, s):
+        self.text.append(s)
+
+    def flush(self):
+        pass
+
+
+def test_progress_line(tmp_path):
+    config = FakeConfig(out=str(tmp_path / "run"), progress=True)
+    tty = _FakeTTY()
+    s = run_lib.run("fake", config, make_fake_trainer, progress_stream=tty)
+    text = "".join(tty.text)
+    assert "60/60 steps (100%)" in text and "steps/s per seed" in text and "ETA" in text
+    assert "eval " in text and text.endswith("\n")
+    assert s["progress_host_s"] < 1.0
+    lines = []
+    run_lib.run(
+        "fake",
+        FakeConfig(out=str(tmp_path / "plain"), progress=True),
+        make_fake_trainer,
+        progress_stream=type(
+            "S", (), {"write": lambda self, x: lines.append(x), "flush": lambda self: None}
+        )(),
+    )
+    assert len([x for x in lines if "steps (" in x]) == 6  # one line per evaluation off a terminal

@@ -1,0 +1,257 @@
+"""SAC: targets against hand computations, one program for every n, and a small Pendulum check."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from anstep_jax import buffer as buffer_lib
+from anstep_jax.agents import sac
+from anstep_jax.agents.common import TargetParams
+from anstep_jax.config import ConfigError
+
+GAMMA = 0.9
+
+
+def tiny_config(**kw):
+    base = dict(
+        env="Pendulum-v1",
+        num_envs=2,
+        buffer_size=64,
+        batch_size=8,
+        hidden=16,
+        updates_per_iter=1,
+        learning_starts=0,
+        steps=40,
+        eval_every=20,
+        eval_episodes=1,
+        gamma=GAMMA,
+        target="adaptive",
+        n_max=4,
+        decay=50.0,
+        trace_length=4,
+    )
+    base.update(kw)
+    return sac.SACConfig(**base)
+
+
+# ------------------------------------------------------------------------------- config
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(env="CartPole-v1"), "discrete"),
+        (dict(env="NoSuchEnv-v0"), "unknown env"),
+        (dict(buffer_size=6, num_envs=2, n_max=4), "fewer than one window"),
+        (dict(batch_size=128), "exceeds --buffer-size"),
+        (dict(updates_per_iter=0), "updates-per-iter"),
+        (dict(tau=0.0), "tau"),
+    ],
+)
+def test_config_errors(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        tiny_config(**kw).validate()
+
+
+# ------------------------------------------------------------------------------- policy maths
+def test_tanh_gaussian_log_prob_matches_sampler_and_uniform_density():
+    key = jax.random.PRNGKey(0)
+    mean = jax.random.normal(key, (64, 3)) * 0.5
+    log_std = jnp.full((64, 3), -0.7)
+    a, logp = sac.sample_tanh_gaussian(jax.random.PRNGKey(1), mean, log_std)
+    np.testing.assert_allclose(
+        sac.tanh_gaussian_log_prob(a, mean, log_std), logp, rtol=1e-4, atol=1e-4
+    )
+    # Density of tanh(N(0, 1)) in 1-d integrates to 1 over (-1, 1).
+    xs = np.linspace(-0.99999, 0.99999, 20_001)
+    dens = np.exp(
+        np.asarray(
+            sac.tanh_gaussian_log_prob(
+                jnp.asarray(xs[:, None], jnp.float32), jnp.zeros((1, 1)), jnp.zeros((1, 1))
+            )
+        ),
+        dtype=np.float64,
+    )
+    assert abs(np.trapezoid(dens, xs) - 1.0) < 1e-3
+    assert sac.uniform_log_prob(3) == pytest.approx(-3 * math.log(2))
+
+
+def test_obs_norm_matches_numpy():
+    rng = np.random.default_rng(0)
+    chunks = [rng.normal(3.0, 2.0, (5, 4)).astype(np.float32) for _ in range(7)]
+    norm = sac.ObsNorm.create((4,))
+    for c in chunks:
+        norm = norm.update(jnp.asarray(c))
+    allx = np.concatenate(chunks)
+    np.testing.assert_allclose(norm.mean, allx.mean(0), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(norm.var, allx.var(0), rtol=1e-4, atol=1e-5)
+
+
+# ------------------------------------------------------------------------------- targets
+def _tiny_buffer(obs_dim=3, act_dim=1, capacity=8):
+    """One lane, 8 steps: a termination at slot 3, a truncation at slot 6, all slots written."""
+    rng = np.random.default_rng(1)
+    example = dict(
+        obs=jnp.zeros(obs_dim),
+        next_obs=jnp.zeros(obs_dim),
+        action=jnp.zeros(act_dim),
+        reward=jnp.float32(0),
+        terminated=jnp.bool_(False),
+        truncated=jnp.bool_(False),
+        log_mu=jnp.float32(0),
+    )
+    buf = buffer_lib.init(example, 1, capacity)
+    obs = rng.normal(size=(capacity + 1, obs_dim)).astype(np.float32)
+    for t in range(capacity):
+        buf = buffer_lib.add(
+            buf,
+            dict(
+                obs=obs[None, t],
+                next_obs=obs[None, t + 1],
+                action=rng.uniform(-0.9, 0.9, (1, act_dim)),
+                reward=np.float32([t + 1.0]),
+                terminated=np.array([t == 3]),
+                truncated=np.array([t == 6]),
+                log_mu=np.float32([-1e9]),
+            ),
+            jnp.int32(0),
+        )
+    return buf
+
+
+def _params(parts, key, obs_dim=3, act_dim=1):
+    k1, k2 = jax.random.split(key)
+    return sac.SACParams(
+        actor=parts.actor_net.init(k1, jnp.zeros((1, obs_dim))),
+        critic=parts.critic_net.init(k2, jnp.zeros((1, obs_dim)), jnp.zeros((1, act_dim))),
+        log_alpha=jnp.float32(0.0),
+    )
+
+
+def test_nstep_target_equals_hand_computation():
+    cfg = tiny_config(n_max=4)
+    parts = sac.build(cfg)
+    buf = _tiny_buffer()
+    params = _params(parts, jax.random.PRNGKey(2))
+    target_critic = parts.critic_net.init(
+        jax.random.PRNGKey(3), jnp.zeros((1, 3)), jnp.zeros((1, 1))
+    )
+    norm = sac.ObsNorm.create((3,)).update(jnp.asarray(buf.data["obs"][0]))
+    win = buffer_lib.sample(buf, jax.random.PRNGKey(4), 32, 4, jnp.int32(0), n_max=4, decay=jnp.inf)
+    alpha = 0.3
+    key = jax.random.PRNGKey(5)
+    got = jax.jit(parts.nstep_target)(key, params, target_critic, norm, buf, win, alpha)
+
+    # Hand computation: V(s_n) from the raw networks, the tanh density written out directly.
+    data = jax.tree.map(np.asarray, buf.data)
+    slots = np.asarray(win.slot)
+    n = np.asarray(win.n)
+    boot = data["next_obs"][0][slots[np.arange(32), n - 1]]
+    z = np.clip((boot - np.asarray(norm.mean)) / np.sqrt(np.asarray(norm.var) + 1e-8), -10, 10)
+    mean, log_std = parts.actor_net.apply(params.actor, jnp.asarray(z))
+    u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+    a = jnp.tanh(u)
+    logp = jnp.sum(
+        jax.scipy.stats.norm.logpdf(u, mean, jnp.exp(log_std)) - jnp.log(1 - a**2 + 1e-12), -1
+    )
+    q = jnp.min(parts.critic_net.apply(target_critic, jnp.asarray(z), a), -1)
+    v = np.asarray(q - alpha * logp)
+    expected = []
+    for b in range(32):
+        g, disc = 0.0, 1.0
+        for k in range(n[b]):
+            s = slots[b, k]
+            g += disc * data["reward"][0, s]
+            disc *= GAMMA * (1.0 - data["terminated"][0, s])
+        expected.append(g + disc * v[b])
+        # The window stops at the episode end: termination at slot 3, truncation at slot 6.
+        first = slots[b, 0]
+        ends = [e for e in (3, 6, 7) if e >= first]
+        assert n[b] == min(4, ends[0] - first + 1)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(expected), rtol=1e-4, atol=1e-4)
+
+
+def _action_blind(critic_params, obs_dim):
+    """Zero the action rows of each critic's first layer: Q(s, a) = f(s)."""
+
+    def zero(path, x):
+        names = [getattr(p, "key", "") for p in path]
+        if "Dense_0" in names and names[-1] == "kernel":
+            return x.at[obs_dim:].set(0.0)
+        return x
+
+    return jax.tree_util.tree_map_with_path(zero, critic_params)
+
+
+@pytest.mark.parametrize("lam", [1.0, 0.0])
+def test_retrace_reduces_to_nstep_and_one_step(lam):
+    """With an action-blind critic (Q(s, a) = V(s)) and alpha = 0: Retrace with pi <= mu
+    (c = lambda = 1) is exactly the n-step return with the same n; with lambda = 0 it is the
+    one-step return r_0 + gamma (1 - term_0) V(s_1)."""
+    cfg = tiny_config(target="retrace", trace_length=4, retrace_lambda=lam)
+    parts = sac.build(cfg)
+    buf = _tiny_buffer()
+    params = _params(parts, jax.random.PRNGKey(2))
+    target_critic = _action_blind(params.critic, 3)
+    norm = sac.ObsNorm.create((3,))
+    win = buffer_lib.sample(buf, jax.random.PRNGKey(4), 32, 4, jnp.int32(0), n_max=4, decay=jnp.inf)
+    got = jax.jit(parts.retrace_target)(jax.random.PRNGKey(6), params, target_critic, norm, buf, win, 0.0)
+    if lam == 1.0:
+        want = jax.jit(parts.nstep_target)(jax.random.PRNGKey(7), params, target_critic, norm, buf, win, 0.0)
+    else:
+        win1 = win.replace(n=jnp.ones_like(win.n))
+        want = jax.jit(parts.nstep_target)(
+            jax.random.PRNGKey(7), params, target_critic, norm, buf, win1, 0.0
+        )
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-4)
+
+
+# ------------------------------------------------------------------------------- one program
+def test_variants_share_one_program_and_vmap():
+    cfg = tiny_config(target="adaptive", n_max=4)
+    trainer = sac.make_trainer(cfg)
+    init = jax.jit(trainer.init)
+    run_chunk = jax.jit(trainer.run_chunk)
+    one_step = TargetParams(n_max=jnp.int32(1), decay=jnp.float32(jnp.inf))
+    adaptive = trainer.variant
+    results = {}
+    for name, v in (("n1", one_step), ("adaptive", adaptive)):
+        state = init(jax.random.PRNGKey(0), v)
+        state, m = run_chunk(state, v, 0)
+        state, m = run_chunk(state, v, 1)
+        results[name] = jax.tree.map(np.asarray, m)
+        assert bool(m["finite"]), name
+    assert run_chunk._cache_size() == 1
+    assert results["n1"]["mean_n_effective"] == pytest.approx(1.0)
+    assert results["adaptive"]["mean_n_effective"] > 1.0
+    assert int(results["n1"]["updates"]) == 40 // 2  # one update per iteration
+
+
+# ------------------------------------------------------------------------------- learning
+def test_pendulum_learns():
+    """Small and fast version of the issue's bar (>= -200 within 20k steps, see
+    experiments/sac_pendulum.py): 2 seeds, 64-unit networks, 6k steps on 4 envs with UTD 1."""
+    cfg = sac.SACConfig(
+        env="Pendulum-v1",
+        num_envs=4,
+        updates_per_iter=4,
+        batch_size=128,
+        hidden=64,
+        lr=1e-3,
+        buffer_size=6000,
+        learning_starts=1000,
+        steps=6000,
+        eval_every=6000,
+        eval_episodes=8,
+        target="nstep",
+        n=1,
+    )
+    trainer = sac.make_trainer(cfg)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    _, m = jax.jit(jax.vmap(trainer.train))(keys)
+    final = np.asarray(m["eval_return"])[:, -1]
+    assert np.all(np.asarray(m["finite"]))
+    assert final.mean() >= -400.0, final  # random policy: about -1200 .. -1500

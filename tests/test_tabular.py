@@ -1,0 +1,112 @@
+"""Tabular Q-learning on discretised Pendulum-v1: discretisation, the table update, the trainer."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from anstep_jax.agents import tabular
+from anstep_jax.agents.common import TargetParams
+from anstep_jax.config import ConfigError
+
+SMALL = dict(
+    steps=2_000,
+    eval_every=1_000,
+    buffer_size=2_000,
+    num_envs=2,
+    batch_size=16,
+    learning_starts=200,
+    eval_episodes=2,
+    n_max=8,
+)
+
+
+def obs_of(theta, thdot):
+    return jnp.array([math.cos(theta), math.sin(theta), thdot], jnp.float32)
+
+
+def test_state_index_corners_and_range():
+    nb, nv = 5, 4
+    assert int(tabular.state_index(obs_of(-math.pi + 1e-4, -8.0), nb, nv)) == 0
+    assert int(tabular.state_index(obs_of(math.pi - 1e-4, 8.0), nb, nv)) == nb * nv - 1
+    assert int(tabular.state_index(obs_of(0.0, 0.1), nb, nv)) == 2 * nv + 2
+    key = jax.random.PRNGKey(0)
+    th = jax.random.uniform(key, (500,), minval=-10, maxval=10)
+    obs = jnp.stack([jnp.cos(th), jnp.sin(th), jnp.linspace(-20, 20, 500)], -1)
+    idx = np.asarray(tabular.state_index(obs, nb, nv))
+    assert idx.min() >= 0 and idx.max() < nb * nv
+
+
+def test_table_update_averages_duplicates():
+    q = jnp.zeros((3, 2))
+    s = jnp.array([0, 0, 1])
+    a = jnp.array([1, 1, 0])
+    g = jnp.array([2.0, 4.0, -1.0])
+    out = np.asarray(tabular.table_update(q, s, a, g, 0.5))
+    assert out[0, 1] == pytest.approx(0.5 * 3.0)  # mean target 3
+    assert out[1, 0] == pytest.approx(-0.5)
+    assert out[2].tolist() == [0.0, 0.0] and out[0, 0] == 0.0
+
+
+def test_epsilon_greedy_probs_sum_to_one():
+    p = tabular.epsilon_greedy_probs(jnp.array([[1.0, 3.0, 2.0]]), 0.3)
+    np.testing.assert_allclose(np.asarray(p), [[0.1, 0.8, 0.1]], rtol=1e-6)
+
+
+@pytest.mark.parametrize("target", ["nstep", "adaptive", "retrace"])
+def test_trainer_runs_and_reports(target):
+    cfg = tabular.TabularConfig(target=target, **SMALL)
+    trainer = tabular.make_trainer(cfg)
+    state, m = jax.jit(trainer.train)(jax.random.PRNGKey(0))
+    for k in (
+        "env_steps",
+        "updates",
+        "eval_return",
+        "train_return",
+        "mean_n_effective",
+        "mean_policy_age",
+        "loss",
+        "q_mean",
+        "finite",
+    ):
+        assert k in m, k
+    assert bool(np.all(np.asarray(m["finite"])))
+    assert int(m["env_steps"][-1]) == cfg.steps
+    # One update per learning iteration: the update counter is the policy-age clock.
+    learning_iters = cfg.steps // cfg.num_envs - cfg.learning_starts // cfg.num_envs
+    assert int(state.update_count) == learning_iters * cfg.updates_per_iter
+    assert int(m["updates"][-1]) == int(state.update_count)
+    # Stored simulator states match the stored observations.
+    d = state.buffer.data
+    th = np.asarray(d["env_state"].theta)
+    np.testing.assert_allclose(np.cos(th), np.asarray(d["obs"][..., 0]), atol=1e-5)
+    thn = np.asarray(d["next_env_state"].theta)
+    np.testing.assert_allclose(np.sin(thn), np.asarray(d["next_obs"][..., 1]), atol=1e-5)
+    assert np.all(np.asarray(d["log_mu"]) <= 0)
+    assert float(np.max(np.asarray(m["mean_n_effective"]))) <= cfg.window
+
+
+def test_variants_share_one_program_and_vmap_over_seeds():
+    cfg = tabular.TabularConfig(target="adaptive", **SMALL)
+    trainer = tabular.make_trainer(cfg, window=8)
+    variants = TargetParams(n_max=jnp.array([1, 8], jnp.int32), decay=jnp.array([jnp.inf, 100.0]))
+    f = jax.jit(jax.vmap(trainer.train))
+    _, m = f(jax.random.split(jax.random.PRNGKey(1), 2), variants)
+    n_eff = np.asarray(m["mean_n_effective"])[:, -1]
+    assert n_eff[0] == pytest.approx(1.0)
+    assert n_eff[1] > 1.0
+
+
+def test_validation_errors():
+    with pytest.raises(ConfigError):
+        tabular.TabularConfig(env="CartPole-v1").validate()
+    with pytest.raises(ConfigError):
+        tabular.TabularConfig(alpha=0.0).validate()
+    with pytest.raises(ConfigError):
+        tabular.TabularConfig(num_actions=1).validate()
+    with pytest.raises(ConfigError):
+        tabular.TabularConfig(buffer_size=64, num_envs=4, n_max=32).validate()
