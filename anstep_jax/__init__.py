@@ -4,7 +4,13 @@ The kernels (``targets``) and the buffer (``buffer``) are usable on their own in
 """
 
 from anstep_jax import buffer, targets
-from anstep_jax.targets import adaptive_n, clip_n, nstep_return, retrace_coefficients, retrace_return
+from anstep_jax.targets import (
+    adaptive_n,
+    clip_n,
+    nstep_return,
+    retrace_coefficients,
+    retrace_return,
+)
 
 __version__ = "0.1.0"
 

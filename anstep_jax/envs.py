@@ -16,8 +16,9 @@ gymnax 1.0 returns six values from ``env.step`` and the final observation in
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -117,7 +118,7 @@ def check_env_name(name: str, discrete: bool | None = None) -> None:
         raise ConfigError(f"env {name!r} has discrete actions; use `anstep dqn` or a continuous env")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def make_env(name: str, **kwargs) -> Env:
     """Build the adapter for ``name`` (gymnax id or brax MJX task)."""
     check_env_name(name)

@@ -146,7 +146,7 @@ def run_search(config, *, agent: str = "tabular", n_trials: int = 20, trials_per
             n_max=jnp.asarray([p[0] for p in padded], jnp.int32),
             decay=jnp.asarray([decay_to_updates(config, p[1]) for p in padded], jnp.float32))
         returns = run(variants, config.seed + len(study.trials))
-        for t, (n_max, d), r in zip(trials, params, returns):
+        for t, (n_max, d), r in zip(trials, params, returns, strict=True):
             value = objective_value(r, final_weight)
             if not math.isfinite(value):
                 study.tell(t, state=optuna.trial.TrialState.FAIL)

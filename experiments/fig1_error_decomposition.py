@@ -40,7 +40,7 @@ def plot(rows, path):
     ns = sorted({r["n"] for r in rows})
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.6), sharey=True)
     cmap = plt.get_cmap("viridis")
-    for ax, name in zip(axes, names):
+    for ax, name in zip(axes, names, strict=True):
         for i, n in enumerate(ns):
             rr = [r for r in rows if r["n"] == n]
             x = [r["age"] for r in rr]

@@ -13,9 +13,8 @@ import pytest
 from anstep_jax import targets
 from anstep_jax.agents import tabular
 from anstep_jax.analysis import decomposition as D
-from anstep_jax.analysis import fits
+from anstep_jax.analysis import fits, interfaces
 from anstep_jax.analysis import groundtruth as G
-from anstep_jax.analysis import interfaces
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -188,7 +187,7 @@ def test_decomposition_identity_and_n1(snapshot):
 def test_residual_matches_paper_formula_on_chain_with_exact_values():
     """Paper Sec. 4.1: residual = gamma^n (E[Q - q](s_n) - E[Q - q](s~_n)) when q is exact."""
     gamma = 0.8
-    model = chain_model(gamma)
+    chain_model(gamma)  # builds without error
     h = G.horizon(gamma, 1e-12)
     # Behaviour took a = 1 at step 1 (pi takes 0): s = 0 -a0=0-> 1 -a=1-> 3 -> 4 ...
     q0 = exact_chain_q(0.0, 0, gamma, h)

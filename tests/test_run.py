@@ -148,7 +148,7 @@ DQN_ARGS = [
     "--env",
     "CartPole-v1",
     "--steps",
-    "12000",
+    "8000",
     "--eval-every",
     "500",
     "--num-envs",

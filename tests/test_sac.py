@@ -210,7 +210,7 @@ def test_retrace_reduces_to_nstep_and_one_step(lam):
 
 
 # ------------------------------------------------------------------------------- one program
-def test_variants_share_one_program_and_vmap():
+def test_variants_share_one_program():
     cfg = tiny_config(target="adaptive", n_max=4)
     trainer = sac.make_trainer(cfg)
     init = jax.jit(trainer.init)

@@ -78,6 +78,12 @@ class Trainer:
         return jax.lax.scan(body, state, jnp.arange(self.num_chunks))
 
 
+def strong_types(tree):
+    """Drop weak types (gymnax states hold weak-typed scalars that turn strong after one step);
+    otherwise the state returned by the first chunk would compile a second chunk program."""
+    return jax.tree.map(lambda x: jnp.asarray(x, jnp.asarray(x).dtype), tree)
+
+
 def tree_select(pred: jax.Array, on_true, on_false):
     return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
 

@@ -29,6 +29,7 @@ from anstep_jax.agents.common import (
     Trainer,
     all_finite,
     linear_schedule,
+    strong_types,
     target_params,
 )
 from anstep_jax.config import ConfigError, RunConfig, _f
@@ -170,7 +171,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
             truncated=jnp.bool_(False),
             log_mu=jnp.float32(0),
         )
-        return DQNState(
+        return strong_types(DQNState(
             params=params,
             target_params=params,
             opt_state=tx.init(params),
@@ -181,7 +182,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
             update_count=jnp.int32(0),
             env_steps=jnp.int32(0),
             episode_return=jnp.zeros(num_envs),
-        )
+        ))
 
     # ------------------------------------------------------------------------------ targets
     def nstep_target(params, target_params, buf, win):

@@ -34,7 +34,7 @@ from anstep_jax import buffer as buffer_lib
 from anstep_jax import envs as envs_lib
 from anstep_jax import networks
 from anstep_jax import targets as targets_lib
-from anstep_jax.agents.common import TargetParams, Trainer, all_finite, target_params
+from anstep_jax.agents.common import TargetParams, Trainer, all_finite, strong_types, target_params
 from anstep_jax.agents.dqn import evaluate_discrete as evaluate
 from anstep_jax.config import ConfigError, RunConfig, _f
 
@@ -344,9 +344,7 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             env_steps=jnp.int32(0),
             episode_return=jnp.zeros(num_envs),
         )
-        # Strong dtypes everywhere (gymnax states hold weak-typed scalars that become strong after
-        # one step): otherwise the second chunk would compile a second program.
-        return jax.tree.map(lambda x: jnp.asarray(x, x.dtype), state)
+        return strong_types(state)
 
     compute_target = parts.retrace_target if is_retrace else parts.nstep_target
     # Network forward passes per sample for the target (actor + critic, a twin counts once).

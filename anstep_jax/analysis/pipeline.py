@@ -34,7 +34,7 @@ class AnalysisSettings:
     seed: int = 0
 
     @staticmethod
-    def quick() -> "AnalysisSettings":
+    def quick() -> AnalysisSettings:
         return AnalysisSettings(batch_size=384, window=64, grid=(1, 2, 4, 8, 16, 32, 64), k=6,
                                 num_buckets=6, divergence_batch=8192)
 

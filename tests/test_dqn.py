@@ -1,0 +1,92 @@
+"""DQN: config validation before compiling, one program for all variants, a tiny learning check."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from anstep_jax import run as run_lib
+from anstep_jax.agents import dqn
+from anstep_jax.agents.common import stack_variants, target_params
+from anstep_jax.config import ConfigError
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        (dict(env="Pong-v5"), "unknown env"),
+        (dict(env="Pendulum-v1"), "continuous actions"),
+        (dict(target="nstep", n=0), "--n must be >= 1"),
+        (dict(n_max=0), "--n-max must be >= 1"),
+        (dict(decay=0.0), "--decay must be > 0"),
+        (dict(gamma=1.5), "--gamma must be in (0, 1]"),
+        (dict(gamma=0.0), "--gamma must be in (0, 1]"),
+        (dict(buffer_size=40, num_envs=10, n_max=8), "fewer than one window"),
+        (dict(batch_size=20_000), "exceeds --buffer-size"),
+        (dict(target="bogus"), "--target must be one of"),
+    ],
+)
+def test_bad_config_is_one_clear_line_before_compiling(kw, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")) as e:
+        dqn.make_trainer(dqn.DQNConfig(**kw))
+    assert "\n" not in str(e.value)
+
+
+def _variants(config, specs):
+    out = []
+    for kw in specs:
+        c = dataclasses.replace(config, **kw)
+        out.append(target_params(c, c.buffer_size, c.updates_per_iter))
+    return out
+
+
+def test_fixed_and_adaptive_share_one_compiled_program():
+    config = dqn.DQNConfig(steps=200, eval_every=100, num_envs=2, buffer_size=64, batch_size=8,
+                           learning_starts=20, eval_episodes=1, n_max=4)
+    trainer = dqn.make_trainer(config, window=4)
+    chunk = jax.jit(trainer.run_chunk)
+    state = trainer.init(jax.random.PRNGKey(0), trainer.variant)
+    for v in _variants(config, [dict(target="nstep", n=1), dict(target="nstep", n=3),
+                                dict(target="adaptive", n_max=4, decay=0.5)]):
+        _, m = chunk(state, v, 1)
+        assert np.isfinite(float(m["loss"]))
+    assert chunk._cache_size() == 1
+
+
+def test_nstep_variant_reports_its_n():
+    config = dqn.DQNConfig(steps=400, eval_every=200, num_envs=2, buffer_size=200, batch_size=16,
+                           learning_starts=20, eval_episodes=1, n_max=8)
+    trainer = dqn.make_trainer(config, window=8)
+    vs = stack_variants(_variants(config, [dict(target="nstep", n=1), dict(target="nstep", n=5)]))
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    _, m = jax.jit(jax.vmap(trainer.train))(keys, vs)
+    n_eff = np.asarray(m["mean_n_effective"])[:, -1]
+    assert n_eff[0] == pytest.approx(1.0)
+    # n = 5 clipped by episode ends (CartPole episodes are short early on) and the write head.
+    assert 2.0 < n_eff[1] <= 5.0
+
+
+def test_cartpole_learns_tiny(tmp_path):
+    """Tiny version of the CartPole check: adaptive and n = 3, 2 seeds each, one program."""
+    config = dqn.DQNConfig(env="CartPole-v1", seeds=2, steps=40_000, eval_every=10_000,
+                           learning_starts=2_000, eval_episodes=4, out=str(tmp_path / "cp"),
+                           progress=False)
+    trainer = dqn.make_trainer(config, window=config.n_max)
+    variants = [run_lib.Variant(label, p) for label, p in zip(
+        ("adaptive", "n=3"),
+        _variants(config, [dict(target="adaptive"), dict(target="nstep", n=3)]), strict=True)]
+    summary = run_lib.run("dqn", config, dqn.make_trainer, variants=variants, window=config.n_max)
+    del trainer
+    rows = np.genfromtxt(tmp_path / "cp" / "metrics.csv", delimiter=",", names=True, dtype=None,
+                         encoding=None)
+    for label in ("adaptive", "n=3"):
+        best = [max(r["eval_return"] for r in rows if r["variant"] == label and r["seed"] == s)
+                for s in (0, 1)]
+        # Random play scores ~20; a learning agent passes 100 within 40k steps here.
+        assert np.mean(best) >= 100.0, (label, best)
+    assert summary["status"] == "complete"
+    assert jnp.isfinite(jnp.asarray(summary["final_return"])).all()
