@@ -1,0 +1,118 @@
+"""Rebuild docs/results.md's tables and figures from the committed per-seed CSVs (no training).
+
+    make results          # = python experiments/make_results.py
+
+Reads ``docs/results/<suite>/<task>/metrics.csv`` (+ ``summary.json``, ``config.json``), copied
+from run directories by ``experiments/collect.py``.  Per task and variant: final return (mean,
+IQM, 95% bootstrap interval over seeds), area under the curve (mean return over the evaluation
+points), wall time and env steps/s.  Per suite: IQM of min-max normalised scores across tasks and
+the probability that adaptive beats the best fixed n (a seed of adaptive against a seed of the
+fixed n that is best on that task, averaged over tasks; Agarwal et al. 2021).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from anstep_jax import plotting
+
+ROOT = Path(__file__).resolve().parents[1]
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+
+
+def iqm(x: np.ndarray) -> float:
+    x = np.sort(np.asarray(x, np.float64).ravel())
+    n = len(x)
+    lo, hi = int(np.floor(0.25 * n)), int(np.ceil(0.75 * n))
+    return float(x[lo:hi].mean()) if hi > lo else float(x.mean())
+
+
+def task_table(task_dir: Path) -> tuple[list[dict], dict]:
+    curves = plotting.read_curves(task_dir)
+    summary = json.loads((task_dir / "summary.json").read_text()) if (task_dir / "summary.json").exists() else {}
+    rows = []
+    finals = {}
+    for variant, seeds in curves.items():
+        steps, mat = plotting.curve_arrays(seeds)
+        final = mat[:, -1]
+        lo, hi = plotting.bootstrap_ci(final[:, None]) if len(final) > 1 else ([final[0]], [final[0]])
+        finals[variant] = final
+        rows.append(dict(variant=variant, seeds=len(final), env_steps=int(steps[-1]),
+                         mean=float(final.mean()), iqm=iqm(final), lo=float(lo[0]), hi=float(hi[0]),
+                         auc=float(mat.mean()), wall_s=summary.get("wall_s"), sps=summary.get("sps")))
+    return rows, finals
+
+
+def probability_of_improvement(a: np.ndarray, b: np.ndarray) -> float:
+    """P(X > Y) + 0.5 P(X = Y) for X a seed of ``a`` and Y a seed of ``b``."""
+    a, b = np.asarray(a)[:, None], np.asarray(b)[None, :]
+    return float(np.mean((a > b) + 0.5 * (a == b)))
+
+
+def suite_section(suite_dir: Path) -> str:
+    lines = [f"### {suite_dir.name}", ""]
+    tasks = sorted(p for p in suite_dir.iterdir() if (p / "metrics.csv").exists())
+    normalised, pois = {}, []
+    for task in tasks:
+        rows, finals = task_table(task)
+        lines += [f"**{task.name}**", "",
+                  "| variant | seeds | env steps | final return mean | IQM | 95% CI | AUC (mean over evals) |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['variant']} | {r['seeds']} | {r['env_steps']:,} | {r['mean']:.2f} | "
+                         f"{r['iqm']:.2f} | [{r['lo']:.2f}, {r['hi']:.2f}] | {r['auc']:.2f} |")
+        wall, sps = rows[0]["wall_s"], rows[0]["sps"]
+        if wall:
+            lines.append(f"\nwall {wall:.0f} s for all variants and seeds in one program"
+                         + (f", {sps:,.0f} env steps/s over all rows" if sps else ""))
+        lines.append("")
+        all_final = np.concatenate(list(finals.values()))
+        lo, hi = all_final.min(), all_final.max()
+        for v, f in finals.items():
+            normalised.setdefault(v, []).append((f - lo) / (hi - lo) if hi > lo else np.zeros_like(f))
+        adaptive = [v for v in finals if v.startswith("adaptive")]
+        fixed = [v for v in finals if v.startswith("n=")]
+        if adaptive and fixed:
+            best = max(fixed, key=lambda v: finals[v].mean())
+            pois.append((task.name, best, probability_of_improvement(finals[adaptive[0]], finals[best])))
+        png = suite_dir / f"{task.name}.png"
+        plotting.plot_curves([task], png, title=f"{suite_dir.name}: {task.name}")
+        lines += [f"![{task.name}](results/{suite_dir.name}/{png.name})", ""]
+    if len(tasks) > 1 or pois:
+        lines += ["**Aggregate**", "", "| variant | IQM of min-max normalised final return across tasks |", "|---|---|"]
+        for v, xs in normalised.items():
+            lines.append(f"| {v} | {iqm(np.concatenate(xs)):.3f} |")
+        lines.append("")
+    if pois:
+        lines += ["| task | best fixed n | P(adaptive > best fixed n) |", "|---|---|---|"]
+        for task, best, p in pois:
+            lines.append(f"| {task} | {best} | {p:.2f} |")
+        lines.append(f"\nMean over tasks: {np.mean([p for _, _, p in pois]):.2f}\n")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--results", default=str(ROOT / "docs" / "results"))
+    ap.add_argument("--doc", default=str(ROOT / "docs" / "results.md"))
+    args = ap.parse_args(argv)
+    results = Path(args.results)
+    suites = sorted(p for p in results.iterdir() if p.is_dir()) if results.exists() else []
+    body = "\n\n".join(suite_section(s) for s in suites) or "No committed results yet."
+    doc = Path(args.doc)
+    text = doc.read_text() if doc.exists() else f"# Results\n\n{BEGIN}\n{END}\n"
+    if BEGIN not in text:
+        text += f"\n{BEGIN}\n{END}\n"
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    doc.write_text(f"{head}{BEGIN}\n<!-- generated by experiments/make_results.py from docs/results/*/*/metrics.csv -->\n\n{body}\n{END}{tail}")
+    print(f"wrote {doc} from {len(suites)} suites")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
