@@ -54,6 +54,9 @@ class RunConfig:
     gamma: float = _f(0.99, "discount factor")
     seeds: int = _f(1, "number of seeds trained together in one vmapped program")
     seed: int = _f(0, "base seed; seed i of the batch uses seed + i")
+    devices: int = _f(
+        0, "local devices to shard the seed x variant batch over (0: all; docs/scaling.md)"
+    )
     steps: int = _f(100_000, "environment steps per seed")
     num_envs: int = _f(8, "parallel environments per seed")
     eval_every: int = _f(10_000, "environment steps between greedy evaluations")
@@ -95,6 +98,8 @@ class RunConfig:
                 raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if self.seed < 0:
             raise ConfigError(f"--seed must be >= 0, got {self.seed}")
+        if self.devices < 0:
+            raise ConfigError(f"--devices must be >= 0 (0: all local devices), got {self.devices}")
         if self.steps < 1:
             raise ConfigError(f"--steps must be >= 1, got {self.steps}")
         if self.eval_every < self.num_envs:

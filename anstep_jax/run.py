@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from anstep_jax import sharding
 from anstep_jax.agents.common import TargetParams, Trainer, stack_variants
 from anstep_jax.config import ConfigError
 
@@ -54,7 +55,8 @@ METRIC_COLUMNS = (
 )
 TIMING_COLUMNS = ("sps", "wall_s")  # the only columns that differ between identical runs
 # Fields that may change on --resume: they do not change what is computed.
-RESUME_MAY_CHANGE = {"resume", "overwrite", "progress", "out", "config", "keep", "checkpoint_every"}
+RESUME_MAY_CHANGE = {"resume", "overwrite", "progress", "out", "config", "keep", "checkpoint_every",
+                     "devices"}
 
 
 class NonFiniteError(RuntimeError):
@@ -158,6 +160,7 @@ def restore_checkpoint(run_dir: Path | str, step: int | None = None, abstract_st
 
     Without ``abstract_state`` the state comes back as nested dicts of arrays (for inspection and
     tests); with it (``jax.eval_shape`` of the trainer's init), as the trainer's own pytree.
+    A checkpoint saved sharded over devices this process lacks is restored onto device 0.
     """
     import orbax.checkpoint as ocp
 
@@ -167,14 +170,30 @@ def restore_checkpoint(run_dir: Path | str, step: int | None = None, abstract_st
         if step is None:
             return None, None
         args = ocp.args.StandardRestore(abstract_state) if abstract_state is not None else ocp.args.StandardRestore()
-        return manager.restore(step, args=args), int(step)
+        try:
+            return manager.restore(step, args=args), int(step)
+        except ValueError:
+            meta = sharding.checkpoint_metadata(run_dir, step)
+            if abstract_state is not None or meta is None:
+                raise
+            target = sharding.abstract_from_metadata(meta)
+            return manager.restore(step, args=ocp.args.StandardRestore(target)), int(step)
     finally:
         manager.close()
 
 
-def _abstract_with_sharding(abstract):
-    sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), abstract)
+class _NoWriter:
+    """Stands in for metrics.csv / TensorBoard on processes other than 0 (which write nothing)."""
+
+    note = None
+
+    def append(self, rows) -> None:
+        pass
+
+    add = append
+
+    def close(self) -> None:
+        pass
 
 
 def _fmt_value(x) -> Any:
@@ -387,6 +406,7 @@ def run(
     """
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     config.validate()
+    sharding.initialize_distributed()  # only with ANSTEP_DISTRIBUTED=1 (docs/scaling.md)
     out = prepare_out_dir(config.out, config.resume, config.overwrite)
     trainer: Trainer = make_trainer(config, window)
     variants = variants or default_variants(trainer, config)
@@ -394,6 +414,8 @@ def run(
         raise ConfigError("variant labels must be unique")
     num_seeds, num_variants = config.seeds, len(variants)
     rows_n = num_seeds * num_variants
+    place = sharding.placement(getattr(config, "devices", 0), rows_n)
+    writer = place.is_writer
     resolved = dict(
         agent=agent_name,
         config=config.to_dict(),
@@ -416,20 +438,28 @@ def run(
             resumes = json.loads((out / "summary.json").read_text()).get("resumes", [])
         except (OSError, ValueError):
             resumes = []
+    if jax.process_count() > 1:  # every process has checked --out before process 0 writes
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("anstep: run dir checked")
     # ---- nothing above this line writes anything -------------------------------------------
-    if config.overwrite:
-        _clear_run(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if not config.resume:
-        write_json(out / "config.json", resolved)  # first: a run dir always has its config
+    if writer:
+        if config.overwrite:
+            _clear_run(out)
+        out.mkdir(parents=True, exist_ok=True)
+        if not config.resume:
+            write_json(out / "config.json", resolved)  # first: a run dir always has its config
+    if place.mesh is not None:
+        log(f"sharding {place.describe()}")
 
     # Row r of the batch is seed r % S of variant r // S.
     keys = jnp.stack([jax.random.PRNGKey(config.seed + r % num_seeds) for r in range(rows_n)])
     batch_variants = stack_variants([variants[r // num_seeds].params for r in range(rows_n)])
     seed_of = [config.seed + r % num_seeds for r in range(rows_n)]
     label_of = [variants[r // num_seeds].label for r in range(rows_n)]
-    init_fn = jax.jit(jax.vmap(trainer.init))
-    chunk_fn = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, 0, None)), donate_argnums=0)
+    keys, batch_variants = place.put_rows((keys, batch_variants))  # pad + shard (identity on 1 device)
+    init_fn = place.jit(jax.vmap(trainer.init))
+    chunk_fn = place.jit(jax.vmap(trainer.run_chunk, in_axes=(0, 0, None)), donate_argnums=0)
 
     t0 = time.time()
     manager = checkpoint_manager(out, config.keep)
@@ -440,7 +470,8 @@ def run(
 
         step = manager.latest_step()
         if step is not None:
-            abstract = _abstract_with_sharding(jax.eval_shape(init_fn, keys, batch_variants))
+            place.check_checkpoint_rows(out, step)
+            abstract = place.abstract(jax.eval_shape(init_fn, keys, batch_variants))
             state = manager.restore(step, args=ocp.args.StandardRestore(abstract))
             start_chunk = int(step)
         rows = _read_metrics(out, start_chunk)
@@ -448,11 +479,12 @@ def run(
         log(f"resuming {config.out} from checkpoint {step} ({start_chunk}/{trainer.num_chunks} evaluations done)")
     if state is None:
         state = init_fn(keys, batch_variants)
-    metrics_out = _MetricsWriter(out, rows)
-    tb = _TensorBoard(out, list(zip(label_of, seed_of, strict=True)),
-                      purge_step=start_chunk * trainer.steps_per_chunk + 1 if config.resume else None)
+    metrics_out = _MetricsWriter(out, rows) if writer else _NoWriter()
+    tb = (_TensorBoard(out, list(zip(label_of, seed_of, strict=True)),
+                       purge_step=start_chunk * trainer.steps_per_chunk + 1 if config.resume else None)
+          if writer else _NoWriter())
     progress = None
-    if config.progress:
+    if config.progress and writer:
         progress = Progress(f"{agent_name} {config.env}", trainer.num_chunks * trainer.steps_per_chunk,
                             rows_n, stream=progress_stream, live=progress_live)
         progress.steps = start_chunk * trainer.steps_per_chunk
@@ -461,7 +493,7 @@ def run(
     last_saved = manager.latest_step()
     timing = dict(compile_s=None, steps_timed=0, timed_s=0.0, run_t0=time.time())
     ctx = dict(out=out, config=config, trainer=trainer, variants=variants, timing=timing, tb=tb,
-               progress=progress, resumes=resumes)
+               progress=progress, resumes=resumes, writer=writer, devices=place.num_devices)
     status, message = "complete", None
     try:
         for chunk in range(start_chunk, trainer.num_chunks):
@@ -469,7 +501,7 @@ def run(
                 progress.start_chunk(trainer.steps_per_chunk)
             tc = time.time()
             state, metrics = chunk_fn(state, batch_variants, chunk)
-            metrics = jax.device_get(metrics)
+            metrics = place.gather(metrics)  # real rows only, from every process
             dt = time.time() - tc
             if timing["compile_s"] is None:
                 timing["compile_s"] = dt
@@ -564,7 +596,11 @@ def _finish(ctx, rows, last_saved, status, message):
         resumes=ctx["resumes"],
         tensorboard=ctx["tb"].note or "tb/",
         progress_host_s=None if not ctx.get("progress") else round(ctx["progress"].host_s, 4),
+        devices=ctx.get("devices", 1),
+        processes=jax.process_count(),
     )
+    if not ctx.get("writer", True):
+        return summary
     write_json(out / "summary.json", summary)
     if rows:
         try:

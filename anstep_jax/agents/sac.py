@@ -18,6 +18,12 @@ Retrace evaluates pi at every window step and the target critics twice per step
 
 Actions live in ``[-1, 1]^d`` (the tanh range) in the policy, in replay and in ``log_mu``; they are
 rescaled affinely to the env's bounds only when stepping the env (Pendulum: ``[-2, 2]``).
+
+Analysis (paper Sec. 4-5, :mod:`anstep_jax.analysis`): with ``store_env_state=True`` (gymnax envs
+only) every transition also stores the gymnax state before the step (``env_state``) and the true
+state after it, before any auto-reset (``next_env_state``); training is otherwise bit-identical.
+:func:`analysis_model` and :func:`analysis_params` expose the agent to the analysis (see there for
+the choices: soft returns, target critics, min of the twins).
 """
 
 from __future__ import annotations
@@ -67,10 +73,15 @@ class SACConfig(RunConfig):
     eval_every: int = _f(30_000, "environment steps between deterministic evaluations")
     eval_episodes: int = _f(16, "evaluation episodes (run in parallel)")
     steps: int = _f(300_000, "environment steps per seed")
+    store_env_state: bool = _f(False, "also store the gymnax env state before each step and the "
+                               "true state after it (before any auto-reset) in replay, for "
+                               "anstep_jax.analysis (gymnax envs only; training is unchanged)")
 
     def validate(self) -> None:
         super().validate()
         envs_lib.check_env_name(self.env, discrete=False)
+        if self.store_env_state and self.env in envs_lib.BRAX_ENVS:
+            raise ConfigError(f"--store-env-state is only supported for gymnax envs, not {self.env!r}")
         if self.episode_length < 1:
             raise ConfigError(f"--episode-length must be >= 1, got {self.episode_length}")
         if self.buffer_size < self.num_envs:
@@ -302,6 +313,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
     learning_start_iter = -(-config.learning_starts // num_envs)  # ceil
     is_retrace = config.target == "retrace"
     target_entropy = -config.target_entropy_scale * act_dim
+    store_state = bool(config.store_env_state)
+    raw_step = _gymnax_true_next_state(config.env) if store_state else None
 
     def make_tx():
         clip = optax.clip_by_global_norm(config.max_grad_norm) if config.max_grad_norm > 0 else optax.identity()
@@ -329,6 +342,9 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             truncated=jnp.bool_(False),
             log_mu=jnp.float32(0),
         )
+        if store_state:
+            one_state = jax.tree.map(lambda x: x[0], env_state)
+            example.update(env_state=one_state, next_env_state=one_state)
         state = SACState(
             params=params,
             target_critic=params.critic,
@@ -427,6 +443,11 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             action=action, reward=st.reward, terminated=st.terminated, truncated=st.truncated,
             log_mu=log_mu,
         )
+        if store_state:
+            # The same key split as gymnax's auto-resetting step, so this is the very s_{t+1}.
+            nxt = jax.vmap(raw_step)(jax.random.split(k_env, num_envs), state.env_state,
+                                     to_env_action(action))
+            transition.update(env_state=state.env_state, next_env_state=nxt)
         buf = buffer_lib.add(state.buffer, transition, state.update_count)
         ended = jnp.maximum(st.terminated, st.truncated).astype(jnp.float32)
         ep_ret = state.episode_return + st.reward
