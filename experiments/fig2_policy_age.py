@@ -1,6 +1,7 @@
 """Paper Figure 2: policy age predicts off-policyness E_mu |log pi(a|s) - log mu(a|s)|.
 
-Trains the tabular agent, then for replayed samples compares the current target policy's
+Trains the tabular agent and/or SAC on Pendulum-v1 (``--agent tabular|sac|both``; SAC's
+``log pi`` / ``log mu`` are tanh-Gaussian densities of the stored action in [-1, 1]), then for replayed samples compares the current target policy's
 log-probability of the stored action with the stored behaviour log-probability ``log_mu``,
 bucketed by policy age, with a linear fit and its R^2.
 
@@ -23,39 +24,51 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--agent", default="tabular", choices=("tabular", "sac", "both"))
     args = p.parse_args(argv)
-    from anstep_jax.analysis import interfaces, pipeline
+    from anstep_jax.analysis import pipeline
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    cfg = pipeline.tabular_config(args.quick, **({} if args.steps is None else dict(steps=args.steps)))
     settings = pipeline.AnalysisSettings.quick() if args.quick else pipeline.AnalysisSettings()
-    state, metrics = pipeline.train_snapshot(cfg, args.seed)
-    model = interfaces.tabular_model(cfg)
-    rows, fit = pipeline.divergence_table(model, state.q, state.buffer, state.update_count,
-                                          settings, "tabular")
+    agents = ("tabular", "sac") if args.agent == "both" else (args.agent,)
+    rows, summaries = [], {}
+    for agent in agents:
+        t1 = time.time()
+        cfg = pipeline.agent_config(agent, args.quick,
+                                    **({} if args.steps is None else dict(steps=args.steps)))
+        state, metrics = pipeline.train_snapshot(cfg, args.seed)
+        model, params = pipeline.model_and_params(cfg, state)
+        r, fit = pipeline.divergence_table(model, params, state.buffer, state.update_count,
+                                           settings, agent)
+        rows += r
+        summaries[agent] = dict(agent=agent, quick=args.quick, steps=cfg.steps,
+                                updates=int(state.update_count),
+                                final_eval_return=float(metrics["eval_return"][-1]), **fit,
+                                wall_s=time.time() - t1)
     pipeline.write_csv(out / "fig2_policy_age.csv", rows)
 
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.6))
-    x = [r["age"] for r in rows]
-    ax.errorbar(x, [r["abs_log_ratio"] for r in rows], yerr=[r["abs_log_ratio_se"] for r in rows],
-                fmt="o", ms=4, label="tabular")
-    bf = fit["bucket_fit"]
-    ax.plot(x, [r["fit"] for r in rows], "-", label=f"linear fit, R^2={bf['r2']:.2f}")
-    ax.set_xlabel("policy age (updates)")
-    ax.set_ylabel("E_mu |log pi(a|s) - log mu(a|s)|")
-    ax.legend(fontsize=8)
+    fig, axes = plt.subplots(1, len(agents), figsize=(5 * len(agents), 3.6), squeeze=False)
+    for ax, agent in zip(axes[0], agents, strict=True):
+        rr = [r for r in rows if r["agent"] == agent]
+        x = [r["age"] for r in rr]
+        ax.errorbar(x, [r["abs_log_ratio"] for r in rr], yerr=[r["abs_log_ratio_se"] for r in rr],
+                    fmt="o", ms=4, label=agent)
+        bf = summaries[agent]["bucket_fit"]
+        ax.plot(x, [r["fit"] for r in rr], "-", label=f"linear fit, R^2={bf['r2']:.2f}")
+        ax.set_xlabel("policy age (updates)")
+        ax.set_ylabel("E_mu |log pi(a|s) - log mu(a|s)|")
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "fig2_policy_age.png", dpi=110)
     plt.close(fig)
-    summary = dict(agent="tabular", quick=args.quick, steps=cfg.steps,
-                   final_eval_return=float(metrics["eval_return"][-1]), **fit,
-                   wall_s=time.time() - t0)
+    summary = (summaries[agents[0]] if len(agents) == 1
+               else dict(agents=summaries, wall_s=time.time() - t0))
     (out / "fig2_summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
     return summary

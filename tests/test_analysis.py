@@ -282,3 +282,90 @@ def test_notebook_executes(tmp_path):
         if o.get("output_type") == "error"
     ]
     assert not errors
+
+
+# ------------------------------------------------------------------------------ SAC on Pendulum
+def _tiny_sac(**over):
+    from anstep_jax.agents import sac
+
+    base = dict(env="Pendulum-v1", steps=800, eval_every=800, buffer_size=800, num_envs=2,
+                learning_starts=200, batch_size=16, hidden=8, updates_per_iter=1, target="adaptive",
+                n_max=4, decay=0.5, decay_unit="buffer", gamma=0.9, eval_episodes=1,
+                store_env_state=True)
+    base.update(over)
+    return sac.SACConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def sac_snapshot():
+    from anstep_jax.agents import sac
+
+    cfg = _tiny_sac()
+    state, _ = jax.jit(sac.make_trainer(cfg).train)(jax.random.PRNGKey(0))
+    return cfg, state
+
+
+def test_sac_hook_available_and_brax_refused():
+    from anstep_jax.agents import sac
+    from anstep_jax.config import ConfigError
+
+    assert interfaces.sac_available()
+    with pytest.raises(ConfigError):
+        sac.SACConfig(env="halfcheetah", store_env_state=True).validate()
+
+
+def test_sac_stores_true_env_states_without_changing_training(sac_snapshot):
+    from anstep_jax.agents import sac
+
+    cfg, state = sac_snapshot
+    model = interfaces.sac_model(cfg)
+    data = state.buffer.data
+    obs_of = jax.vmap(jax.vmap(model.obs_of))
+    # env_state is the state acted on, next_env_state the true s_{t+1} (before any auto-reset).
+    np.testing.assert_allclose(np.asarray(obs_of(data["env_state"])), np.asarray(data["obs"]), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(obs_of(data["next_env_state"])), np.asarray(data["next_obs"]),
+                               atol=1e-6)
+    # Pendulum truncates at 200 steps: the stored next state is the final one, not a reset.
+    assert np.all(np.asarray(data["next_env_state"].time) >= 1)
+    # The flag only adds fields: training is bit-identical without it.
+    plain, _ = jax.jit(sac.make_trainer(dataclasses_replace(cfg, store_env_state=False)).train)(
+        jax.random.PRNGKey(0))
+    assert "env_state" not in plain.buffer.data
+    for a, b in zip(jax.tree.leaves(plain.params), jax.tree.leaves(state.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+
+    return dataclasses.replace(obj, **kw)
+
+
+def test_sac_decomposition_identity_and_soft_consistency(sac_snapshot):
+    cfg, state = sac_snapshot
+    model = interfaces.sac_model(cfg)
+    params = interfaces.sac_params(state)
+    grid = (1, 2, 4)
+    h = G.horizon(cfg.gamma)
+    terms = D.error_terms(model, params, state.buffer, state.update_count, jax.random.PRNGKey(1),
+                          batch_size=16, window=4, grid=grid, h=h, k=2)
+    t = jax.tree.map(np.asarray, terms)
+    for name in ("total", "offpolicy", "approx", "residual", "q", "q_se", "v_se"):
+        assert np.all(np.isfinite(t[name])), name
+    np.testing.assert_allclose(t["total"], t["offpolicy"] + t["approx"] + t["residual"], atol=1e-3)
+    np.testing.assert_allclose(t["total"], t["total_all"][:, np.array(grid) - 1], atol=1e-4)
+    # Soft consistency: v_soft(s) = E_pi q_soft(s, a) + alpha H(pi(s)), MC against MC.
+    s0 = jax.tree.map(lambda x: x[0, 50], state.buffer.data["env_state"])
+    obs = model.obs_of(s0)
+    k = 96
+    v, v_se = G.mc_estimate(model, params, jax.random.PRNGKey(2), s0, None, h, k)
+    acts = jax.vmap(lambda kk: model.sample_pi(params, kk, obs))(jax.random.split(jax.random.PRNGKey(3), k))
+    q = jax.vmap(lambda kk, a: G.mc_estimate(model, params, kk, s0, a, h, 1)[0])(
+        jax.random.split(jax.random.PRNGKey(4), k), acts)
+    bonus = jnp.mean(jax.vmap(lambda kk: model.state_bonus(params, kk, obs))(
+        jax.random.split(jax.random.PRNGKey(5), 64)))
+    q_mean, q_se = G.mean_and_se(q)
+    assert abs(float(v) - float(q_mean + bonus)) < 4 * float(jnp.hypot(v_se, q_se)) + 1e-3
+    # The hard variant drops the bonus everywhere.
+    hard = interfaces.sac_model(cfg, soft=False)
+    assert hard.state_bonus is None

@@ -42,11 +42,19 @@ CASES = {
 }
 
 
+# SAC (`--agent sac|both`) is not run here: with it this file plus test_analysis.py took 4.6 min
+# on 2 CPU cores.  tests/test_analysis.py covers the SAC path on a tiny setting; the --quick SAC
+# figures are run by hand (docs/analysis.md).  Add ("fig1_error_decomposition", "sac") to run it.
+RUNS = [(name, "tabular") for name in CASES]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", list(CASES))
-def test_quick(name, tmp_path):
+@pytest.mark.parametrize("name,agent", RUNS, ids=[f"{n}-{a}" for n, a in RUNS])
+def test_quick(name, agent, tmp_path):
     mod = load(name)
     argv = ["--quick", "--out", str(tmp_path)]
+    if name != "tpe_search":
+        argv += ["--agent", agent]
     if name == "tpe_search":
         argv += ["--trials", "2", "--trials-per-batch", "2", "--seeds", "1"]
     summary = mod.main(argv)
@@ -62,6 +70,7 @@ def test_quick(name, tmp_path):
     json.dumps(summary)
     if name == "fig1_error_decomposition":
         rows = read(tmp_path / csvs[0])
+        assert {r["agent"] for r in rows} == {agent}
         for r in rows:  # the decomposition identity, bucket by bucket
             s = float(r["offpolicy"]) + float(r["approx"]) + float(r["residual"])
             assert abs(float(r["total"]) - s) < 1e-3

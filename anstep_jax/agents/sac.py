@@ -527,3 +527,133 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
 def make_train(config: SACConfig):
     """``train(key) -> (final_state, metrics[num_chunks])``; vmap it over keys for seeds."""
     return make_trainer(config).train
+
+
+# ------------------------------------------------------------------------------------- analysis
+def _gymnax_true_next_state(env_name: str):
+    """``(key, state, env_action) -> s_{t+1}``: the gymnax state after the step *before* any
+    auto-reset, drawn with the same key split as gymnax's auto-resetting ``env.step`` (so it is the
+    very state the env adapter stepped to whenever the episode did not end)."""
+    import gymnax
+
+    if env_name not in envs_lib.GYMNAX_CONTINUOUS:
+        raise ConfigError(f"--store-env-state is only supported for gymnax envs, not {env_name!r}")
+    env, params = gymnax.make(env_name)
+
+    def true_next(key, state, action):
+        key_step, _ = jax.random.split(key)
+        return env.step_env(key_step, state, action, params)[1]
+
+    return true_next
+
+
+@struct.dataclass
+class AnalysisParams:
+    """What :func:`analysis_model`'s functions need of a :class:`SACState` (see
+    :func:`analysis_params`): the actor, the critic used in the bootstrap, the observation
+    normaliser and the temperature."""
+
+    actor: dict
+    critic: dict
+    obs_norm: ObsNorm
+    alpha: jax.Array
+
+
+def analysis_params(state: SACState, critic: str = "target") -> AnalysisParams:
+    """The analysis view of a trained state.  ``critic="target"`` (default) uses the Polyak target
+    critics, which is what the agent's targets bootstrap from; ``"online"`` the trained critics."""
+    if critic not in ("target", "online"):
+        raise ValueError(f"critic must be 'target' or 'online', got {critic!r}")
+    return AnalysisParams(
+        actor=state.params.actor,
+        critic=state.target_critic if critic == "target" else state.params.critic,
+        obs_norm=state.obs_norm,
+        alpha=jnp.exp(state.params.log_alpha),
+    )
+
+
+def analysis_model(config: SACConfig, soft: bool = True, reduce: str = "min",
+                   value_samples: int = 4):
+    """SAC as :class:`anstep_jax.analysis.groundtruth.AnalysisModel` (gymnax Pendulum-v1).
+
+    Params are :class:`AnalysisParams` (:func:`analysis_params`).  The choices:
+
+    * ``Q(s, a)``: ``min_i Q_i(s, a)`` of the twin critics (``reduce="min"``, what the agent's
+      bootstrap uses; ``"mean"`` for their average), of the target critics by default.
+    * pi: the current tanh-Gaussian policy (stochastic, as in the bootstrap); actions in
+      ``[-1, 1]``, mapped to the env's torque range only inside ``sim_step``.
+    * ``soft=True`` (default): everything is about the *soft* value the SAC critic estimates.
+      Every state after the first of a trajectory from ``(s, a)`` pays the entropy bonus
+      ``alpha H(pi(.|s_k))`` (``state_bonus``), in the MC ground truth, on the stored window and
+      on the fresh trajectory alike, and ``V_Q(s) = E_{a~pi} Q(s, a) + alpha H(pi(.|s))``.  So
+      ``q_pi`` is the soft ``Q`` of pi, ``q(s, a) = r + gamma E[V(s')]``, the quantity the critic's
+      fixed point is.  The bonus is the entropy of pi at the state (Gaussian part in closed form,
+      the tanh correction by ``value_samples`` samples), not ``-alpha log pi(a_k|s_k)`` of the
+      behaviour action, so off-policy actions do not enter through the bonus.  Note: the agent's
+      own n-step target adds no bonus at the intermediate states ``s_1 .. s_{n-1}``; for ``n > 1``
+      the analysed target is the agent's plus ``sum_{1<=k<n} gamma^k alpha H(pi(.|s_k))`` (equal at
+      n = 1).  ``soft=False``: no entropy anywhere (hard returns of pi, ``V_Q = E_pi Q``); the soft
+      critic then differs from the hard ``q_pi`` by the entropy bonus it learned, which lands in
+      the approximation error.
+    * ``alpha`` is the temperature at the snapshot (held fixed for the measurement).
+    * ``value``: the expectation over pi by ``value_samples`` samples (unbiased; the agent uses 1).
+
+    Requires ``reward_scale == 1`` (the stored and simulated rewards are unscaled).
+    """
+    import gymnax
+
+    from anstep_jax.analysis.groundtruth import AnalysisModel
+
+    if config.env != "Pendulum-v1":
+        raise ConfigError(f"the SAC analysis model covers gymnax Pendulum-v1 only, got {config.env!r}")
+    if config.reward_scale != 1.0:
+        raise ConfigError("the SAC analysis model needs --reward-scale 1")
+    if reduce not in ("min", "mean"):
+        raise ValueError(f"reduce must be 'min' or 'mean', got {reduce!r}")
+    parts = build(config)
+    genv, gparams = gymnax.make(config.env)
+    m = int(value_samples)
+    half_log_2pi_e = 0.5 * math.log(2 * math.pi * math.e)
+
+    def sim_step(key, state, action):
+        obs, nxt, reward, _, _ = genv.step_env(key, state, parts.to_env_action(action), gparams)
+        return obs, nxt, jnp.asarray(reward, jnp.float32), jnp.bool_(False)  # no terminals
+
+    def obs_of(state):
+        return genv.get_obs(state, gparams).astype(jnp.float32)
+
+    def dist(p, obs):
+        return parts.policy(p.actor, p.obs_norm, obs)
+
+    def sample_pi(p, key, obs):
+        mean, log_std = dist(p, obs)
+        return sample_tanh_gaussian(key, mean, log_std)[0]
+
+    def log_pi(p, obs, action):
+        mean, log_std = dist(p, obs)
+        return tanh_gaussian_log_prob(action, mean, log_std)
+
+    def q_of(p, obs, action):
+        q = parts.q_values(p.critic, p.obs_norm, obs, action)
+        return jnp.min(q, axis=-1) if reduce == "min" else jnp.mean(q, axis=-1)
+
+    def entropy(mean, log_std, key):
+        """``H(pi(.|s)) = H(N(mean, std)) + E_u log(1 - tanh(u)^2)``, the last by m samples."""
+        u = mean + jnp.exp(log_std) * jax.random.normal(key, (m,) + mean.shape)
+        return jnp.sum(log_std + half_log_2pi_e) + jnp.mean(jnp.sum(_tanh_log_det(u), axis=-1))
+
+    def state_bonus(p, key, obs):
+        mean, log_std = dist(p, obs)
+        return p.alpha * entropy(mean, log_std, key)
+
+    def value(p, key, obs):
+        mean, log_std = dist(p, obs)
+        k_a, k_h = jax.random.split(key)
+        a = jnp.tanh(mean + jnp.exp(log_std) * jax.random.normal(k_a, (m,) + mean.shape))
+        v = jnp.mean(q_of(p, jnp.broadcast_to(obs, (m,) + obs.shape), a))
+        return v + p.alpha * entropy(mean, log_std, k_h) if soft else v
+
+    return AnalysisModel(sim_step=sim_step, obs_of=obs_of, sample_pi=sample_pi, value=value,
+                         log_pi=log_pi, gamma=float(config.gamma),
+                         name="sac" if soft else "sac-hard",
+                         state_bonus=state_bonus if soft else None)

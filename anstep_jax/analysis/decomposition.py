@@ -11,6 +11,9 @@ For a replayed pair ``(s, a)`` with stored behaviour trajectory ``tau`` and the 
   (``tau~`` a fresh trajectory of the current pi from the restored (s, a), bootstrapped with Q)
 * residual             ``E_residual = E - E_offpolicy - E_approx`` (exact by construction).
 
+With a model ``state_bonus`` (soft RL), every reward ``r_k`` above with ``k >= 1`` is
+``r_k + b(s_k)`` on the stored window, on tau~ and in the MC ground truth alike.
+
 ``n`` is the agent's *effective* n: ``min(n, steps to the episode end)``, exactly the target the
 agent would use (a window that hits a time limit bootstraps from that episode's final state).  The
 analysis only draws windows that the write head does not cut (every sample has at least the
@@ -134,6 +137,15 @@ def error_terms(model: AnalysisModel, params, buf: buffer_lib.BufferState, updat
     s0 = buffer_lib.gather(buf, win, "env_state", 0)
     a0 = buffer_lib.gather(buf, win, "action", 0)
     discounts = buffer_lib.discounts(win, model.gamma)
+    reward_w = win.reward
+    if model.state_bonus is not None:
+        # Soft returns: the bonus of every window state after the first (paper Eq. 1 in the
+        # soft setting; the MC ground truth pays the same bonus, see AnalysisModel.state_bonus).
+        obs_w = buffer_lib.gather_window(buf, win, "obs")  # [B, T, ...]
+        b_keys = jax.random.split(jax.random.fold_in(k_v, 1), batch_size * window).reshape(
+            batch_size, window, -1)
+        bonus = jax.vmap(jax.vmap(lambda kk, o: model.state_bonus(params, kk, o)))(b_keys, obs_w)
+        reward_w = win.reward + jnp.where(jnp.arange(window)[None, :] > 0, bonus, 0.0)
     grid_arr = jnp.asarray(grid, jnp.int32)
     n_eff = targets_lib.clip_n(jnp.broadcast_to(grid_arr[None, :], (batch_size, len(grid))),
                                win.max_n[:, None])  # [B, G]
@@ -156,7 +168,7 @@ def error_terms(model: AnalysisModel, params, buf: buffer_lib.BufferState, updat
     next_obs_w = buffer_lib.gather_window(buf, win, "next_obs")  # [B, T, ...]
     v_keys = jax.random.split(k_v, batch_size * window).reshape(batch_size, window, -1)
     boot_q = jax.vmap(jax.vmap(lambda kk, o: model.value(params, kk, o)))(v_keys, next_obs_w)
-    g_all = all_n_returns(win.reward, discounts, win.max_n, boot_q)  # [B, N]
+    g_all = all_n_returns(reward_w, discounts, win.max_n, boot_q)  # [B, N]
     total_all = g_all - q[:, None]
     total = jnp.take_along_axis(g_all, n_eff - 1, axis=1)
 
@@ -166,7 +178,7 @@ def error_terms(model: AnalysisModel, params, buf: buffer_lib.BufferState, updat
         n_col = n_eff[:, col]
         s_n = buffer_lib.gather(buf, win, next_state_field, n_col - 1)
         v, v_se = mc_q_batch(model, params, key, s_n, None, h, k)
-        g = targets_lib.nstep_return(win.reward, discounts, n_col, v)
+        g = targets_lib.nstep_return(reward_w, discounts, n_col, v)
         return g, v_se
 
     g_off, v_se = jax.lax.map(off_for, (jnp.arange(len(grid)), jax.random.split(k_off, len(grid))))

@@ -43,6 +43,13 @@ class AnalysisModel:
       log_pi: ``(params, obs, action) -> log pi(a|s)`` (paper Fig. 2).
       gamma: the discount.
       name: a label for tables and plots.
+      state_bonus: optional ``(params, key, obs) -> b(s)``, a reward paid at every state of a
+        trajectory from ``(s, a)`` *after the first* (and at the first when the first action is
+        drawn from pi, i.e. for ``v_pi``).  ``None`` for plain returns.  Soft RL (SAC): ``b(s) =
+        alpha H(pi(.|s))``, so that ``q_pi`` is the soft Q-value ``r + gamma E[V(s')]`` with
+        ``V(s) = E_pi Q(s, a) + alpha H(pi(.|s))``.  The same bonus is added to the stored window's
+        rewards at steps ``k >= 1`` (:func:`anstep_jax.analysis.decomposition.error_terms`) and
+        ``value`` must then include it too.
     """
 
     sim_step: Callable[[Array, Any, Array], tuple[Array, Any, Array, Array]]
@@ -52,6 +59,7 @@ class AnalysisModel:
     log_pi: Callable[[Any, Array, Array], Array]
     gamma: float
     name: str = "agent"
+    state_bonus: Callable[[Any, Array, Array], Array] | None = None
 
 
 def horizon(gamma: float, tol: float = 1e-3) -> int:
@@ -80,7 +88,8 @@ def rollout(model: AnalysisModel, params, key: Array, env_state, first_action: A
     trajectory ``tau~`` of the approximation-error target (paper Sec. 4.1).
 
     Returns:
-      ret: ``sum_{k<length} gamma^k r_k`` (rewards after a terminal count as zero).
+      ret: ``sum_{k<length} gamma^k r_k`` (rewards after a terminal count as zero; ``r_k``
+        includes ``model.state_bonus`` where the model has one).
       rewards: [record] ``r~_k``.
       alive: [record + 1] ``prod_{j<k} (1 - terminated_j)``, for the state *before* step k.
       values: [record + 1] ``V_Q(s~_k)`` of the state before step k (index ``record`` is the
@@ -98,7 +107,13 @@ def rollout(model: AnalysisModel, params, key: Array, env_state, first_action: A
         if first_action is not None:
             a = jnp.where(i == 0, jnp.asarray(first_action, a.dtype), a)
         _, nxt, reward, terminated = model.sim_step(k_env, state, a)
-        reward = jnp.asarray(reward, jnp.float32) * alive
+        reward = jnp.asarray(reward, jnp.float32)
+        if model.state_bonus is not None:  # own key stream: plain models keep their samples
+            bonus = model.state_bonus(params, jax.random.fold_in(k_pi, 1), obs)
+            if first_action is not None:
+                bonus = jnp.where(i == 0, 0.0, bonus)
+            reward = reward + bonus
+        reward = reward * alive
         new_alive = alive * (1.0 - jnp.asarray(terminated, jnp.float32))
         out = (reward, alive, k_v, obs)
         return (nxt, new_alive, disc * gamma, ret + disc * reward, i + 1), out

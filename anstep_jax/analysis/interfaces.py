@@ -1,8 +1,8 @@
 """Agent adapters: how the analysis sees each agent (:class:`AnalysisModel`) and its state.
 
 ``tabular_model(config)`` covers :mod:`anstep_jax.agents.tabular`; ``sac_model(config)`` covers
-:mod:`anstep_jax.agents.sac` when that module exists with a compatible interface (see its
-docstring); :func:`sac_available` says whether it does.
+:mod:`anstep_jax.agents.sac` (its ``analysis_model`` hook; the trained state must come from a
+config with ``store_env_state=True``); :func:`sac_available` says whether the hook exists.
 """
 
 from __future__ import annotations
@@ -64,7 +64,16 @@ def sac_available() -> bool:
     return all(hasattr(mod, n) for n in ("SACConfig", "make_trainer", "analysis_model"))
 
 
-def sac_model(config) -> AnalysisModel:
-    """SAC's adapter, provided by the SAC module itself as ``analysis_model(config)``."""
+def sac_model(config, **kwargs) -> AnalysisModel:
+    """SAC's adapter, provided by the SAC module itself as ``analysis_model(config)`` (soft
+    returns, min of the twin target critics by default; ``kwargs`` pass ``soft``, ``reduce``,
+    ``value_samples``: see :func:`anstep_jax.agents.sac.analysis_model`)."""
     mod = importlib.import_module("anstep_jax.agents.sac")
-    return mod.analysis_model(config)
+    return mod.analysis_model(config, **kwargs)
+
+
+def sac_params(state, critic: str = "target"):
+    """The parameters SAC's model needs from a ``SACState`` (actor, the bootstrap critic, the
+    observation normaliser, alpha)."""
+    mod = importlib.import_module("anstep_jax.agents.sac")
+    return mod.analysis_params(state, critic)

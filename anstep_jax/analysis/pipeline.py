@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from anstep_jax.analysis import decomposition as dec_lib
-from anstep_jax.analysis import fits
+from anstep_jax.analysis import fits, interfaces
 from anstep_jax.analysis.groundtruth import horizon
 
 
@@ -50,13 +50,56 @@ def tabular_config(quick: bool, **overrides):
     return TabularConfig(**base)
 
 
-def train_snapshot(config, seed: int = 0):
-    """Train one seed of the tabular agent; returns ``(final_state, metrics as numpy)``."""
-    from anstep_jax.agents import tabular
+def sac_config(quick: bool, **overrides):
+    """SAC on gymnax Pendulum-v1 for the figures (env states stored in replay): ``quick`` (CPU,
+    ~40 s: 16k steps, 2 x 64 hidden units, 7.5k updates) or full (GPU).  Same gamma, adaptive
+    target (n_max 16, d = 0.5 buffer span), 4 envs and all-data-kept buffer as the tabular quick
+    setting."""
+    from anstep_jax.agents.sac import SACConfig
 
-    trainer = tabular.make_trainer(config)
+    base = dict(env="Pendulum-v1", store_env_state=True, num_envs=4, batch_size=256, lr=1e-3,
+                learning_starts=1000, target="adaptive", n_max=16, decay=0.5,
+                decay_unit="buffer", eval_episodes=8)
+    base.update(dict(steps=16_000, eval_every=8_000, buffer_size=16_000, gamma=0.98, hidden=64,
+                     updates_per_iter=2)
+                if quick else
+                dict(steps=200_000, eval_every=20_000, buffer_size=200_000, gamma=0.99, hidden=256,
+                     updates_per_iter=4))
+    base.update(overrides)
+    return SACConfig(**base)
+
+
+def agent_config(agent: str, quick: bool, **overrides):
+    """:func:`tabular_config` or :func:`sac_config`."""
+    if agent == "tabular":
+        return tabular_config(quick, **overrides)
+    if agent == "sac":
+        return sac_config(quick, **overrides)
+    raise ValueError(f"unknown agent {agent!r} (tabular | sac)")
+
+
+def train_snapshot(config, seed: int = 0):
+    """Train one seed of the tabular agent (a ``TabularConfig``) or SAC (a ``SACConfig``);
+    returns ``(final_state, metrics as numpy)``."""
+    from anstep_jax.agents import sac, tabular
+
+    mod = sac if isinstance(config, sac.SACConfig) else tabular
+    trainer = mod.make_trainer(config)
     state, metrics = jax.jit(trainer.train)(jax.random.PRNGKey(seed))
     return state, jax.tree.map(np.asarray, metrics)
+
+
+def model_and_params(config, state, **model_kwargs):
+    """``(AnalysisModel, params)`` of a trained state: the table for the tabular agent;
+    :func:`anstep_jax.agents.sac.analysis_params` (target critics) for SAC."""
+    from anstep_jax.agents import sac
+
+    if isinstance(config, sac.SACConfig):
+        if "env_state" not in state.buffer.data:
+            raise ValueError("the SAC buffer has no env states: train with store_env_state=True")
+        critic = model_kwargs.pop("critic", "target")
+        return interfaces.sac_model(config, **model_kwargs), interfaces.sac_params(state, critic)
+    return interfaces.tabular_model(config), interfaces.tabular_params(state)
 
 
 def measure_decomposition(model, params, buf, update_count, settings: AnalysisSettings,
