@@ -78,6 +78,41 @@ class Trainer:
         return jax.lax.scan(body, state, jnp.arange(self.num_chunks))
 
 
+def scan_iterations(iteration, state, variant: TargetParams, chunk, iters_per_chunk: int):
+    """Run ``iters_per_chunk`` iterations of chunk ``chunk`` as one scan; ``iteration(state,
+    variant, it) -> (state, per_iteration_metrics)`` with ``it`` the global, unbatched index."""
+    its = chunk * iters_per_chunk + jnp.arange(iters_per_chunk)
+    return jax.lax.scan(lambda s, it: iteration(s, variant, it), state, its)
+
+
+def chunk_metrics(m: dict, *, env_steps, updates, eval_return, finite_of, extra_means=(),
+                  **extra) -> dict:
+    """Per-chunk metrics from per-iteration metrics ``m`` (learning metrics averaged over the
+    iterations that learned; ``train_return`` over the episodes that ended in the chunk)."""
+    learning = m["learning"]
+    denom = jnp.maximum(jnp.sum(learning), 1.0)
+    episodes = jnp.sum(m["episodes"])
+
+    def mean_learning(x):
+        return jnp.sum(x * learning) / denom
+
+    out = dict(
+        env_steps=env_steps,
+        updates=updates,
+        eval_return=eval_return,
+        train_return=jnp.where(episodes > 0,
+                               jnp.sum(m["episode_return_sum"]) / jnp.maximum(episodes, 1.0), jnp.nan),
+        mean_n_effective=mean_learning(m["n_effective"]),
+        mean_policy_age=mean_learning(m["policy_age"]),
+        loss=mean_learning(m["loss"]),
+        q_mean=mean_learning(m["q_mean"]),
+        finite=all_finite(finite_of),
+    )
+    out.update({name: mean_learning(m[name]) for name in extra_means})
+    out.update(extra)
+    return out
+
+
 def strong_types(tree):
     """Drop weak types (gymnax states hold weak-typed scalars that turn strong after one step);
     otherwise the state returned by the first chunk would compile a second chunk program."""

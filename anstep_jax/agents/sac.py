@@ -40,7 +40,14 @@ from anstep_jax import buffer as buffer_lib
 from anstep_jax import envs as envs_lib
 from anstep_jax import networks
 from anstep_jax import targets as targets_lib
-from anstep_jax.agents.common import TargetParams, Trainer, all_finite, strong_types, target_params
+from anstep_jax.agents.common import (
+    TargetParams,
+    Trainer,
+    chunk_metrics,
+    scan_iterations,
+    strong_types,
+    target_params,
+)
 from anstep_jax.agents.dqn import evaluate_discrete as evaluate
 from anstep_jax.config import ConfigError, RunConfig, _f
 
@@ -469,14 +476,7 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
         return state, m
 
     def run_chunk(state: SACState, variant: TargetParams, chunk):
-        its = chunk * iters_per_chunk + jnp.arange(iters_per_chunk)
-
-        def body(s, it):
-            return iteration(s, variant, it)
-
-        state, m = jax.lax.scan(body, state, its)
-        learning = m["learning"]
-        denom = jnp.maximum(jnp.sum(learning), 1.0)
+        state, m = scan_iterations(iteration, state, variant, chunk, iters_per_chunk)
         key, k_eval = jax.random.split(state.key)
         state = state.replace(key=key)
 
@@ -487,28 +487,11 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
 
         eval_return = evaluate(env, deterministic_policy, k_eval, config.eval_episodes,
                                env.max_episode_steps)
-        episodes = jnp.sum(m["episodes"])
-
-        def mean_learning(x):
-            return jnp.sum(x * learning) / denom
-
-        metrics = dict(
-            env_steps=state.env_steps,
-            updates=state.update_count,
-            eval_return=eval_return,
-            train_return=jnp.where(episodes > 0, jnp.sum(m["episode_return_sum"])
-                                   / jnp.maximum(episodes, 1.0), jnp.nan),
-            mean_n_effective=mean_learning(m["n_effective"]),
-            mean_policy_age=mean_learning(m["policy_age"]),
-            loss=mean_learning(m["loss"]),
-            actor_loss=mean_learning(m["actor_loss"]),
-            q_mean=mean_learning(m["q_mean"]),
-            target_mean=mean_learning(m["target_mean"]),
-            alpha=jnp.exp(state.params.log_alpha),
-            entropy=mean_learning(m["entropy"]),
-            target_net_evals=jnp.float32(target_evals),
-            finite=all_finite((state.params, m["loss"], m["q_mean"], m["actor_loss"])),
-        )
+        metrics = chunk_metrics(
+            m, env_steps=state.env_steps, updates=state.update_count, eval_return=eval_return,
+            finite_of=(state.params, m["loss"], m["q_mean"], m["actor_loss"]),
+            extra_means=("actor_loss", "target_mean", "entropy"),
+            alpha=jnp.exp(state.params.log_alpha), target_net_evals=jnp.float32(target_evals))
         return state, metrics
 
     trainer = Trainer(

@@ -39,8 +39,9 @@ from anstep_jax import targets as targets_lib
 from anstep_jax.agents.common import (
     TargetParams,
     Trainer,
-    all_finite,
+    chunk_metrics,
     linear_schedule,
+    scan_iterations,
     target_params,
     tree_select,
 )
@@ -356,30 +357,12 @@ def make_trainer(config: TabularConfig, window: int | None = None) -> Trainer:
         return jnp.mean(ret)
 
     def run_chunk(state: TabularState, variant: TargetParams, chunk):
-        its = chunk * iters_per_chunk + jnp.arange(iters_per_chunk)
-
-        def body(s, it):
-            return iteration(s, variant, it)
-
-        state, m = jax.lax.scan(body, state, its)
-        learning = m["learning"]
-        denom = jnp.maximum(jnp.sum(learning), 1.0)
+        state, m = scan_iterations(iteration, state, variant, chunk, iters_per_chunk)
         key, k_eval = jax.random.split(state.key)
         state = state.replace(key=key)
-        episodes = jnp.sum(m["episodes"])
-        metrics = dict(
-            env_steps=state.env_steps,
-            updates=state.update_count,
-            eval_return=evaluate(state.q, k_eval),
-            train_return=jnp.where(episodes > 0, jnp.sum(m["episode_return_sum"])
-                                   / jnp.maximum(episodes, 1.0), jnp.nan),
-            mean_n_effective=jnp.sum(m["n_effective"] * learning) / denom,
-            mean_policy_age=jnp.sum(m["policy_age"] * learning) / denom,
-            loss=jnp.sum(m["loss"] * learning) / denom,
-            q_mean=jnp.sum(m["q_mean"] * learning) / denom,
-            finite=all_finite((state.q, m["loss"], m["q_mean"])),
-        )
-        return state, metrics
+        return state, chunk_metrics(m, env_steps=state.env_steps, updates=state.update_count,
+                                    eval_return=evaluate(state.q, k_eval),
+                                    finite_of=(state.q, m["loss"], m["q_mean"]))
 
     return Trainer(
         config=config,
