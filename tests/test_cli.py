@@ -56,10 +56,7 @@ def test_top_level_help_lists_commands_without_importing_agents():
 @pytest.mark.parametrize("agent", list(cli.AGENTS))
 def test_agent_help_lists_every_field_and_default(capsys, agent):
     module, cls_name, _ = cli.AGENTS[agent]
-    try:
-        cls = getattr(cli.import_agent(agent), cls_name)
-    except (ImportError, AttributeError) as e:
-        pytest.skip(f"{agent} not importable here: {e}")
+    cls = getattr(cli.import_agent(agent), cls_name)  # every agent must import in the test env
     text = " ".join(_help(capsys, agent).split())  # unwrap argparse's line breaks
     for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
@@ -71,8 +68,6 @@ def test_agent_help_lists_every_field_and_default(capsys, agent):
 def test_sac_help_has_no_warp_noise():
     out = subprocess.run([sys.executable, "-m", "anstep_jax.cli", "sac", "--help"],
                          capture_output=True, text=True, timeout=120)
-    if "not available" in out.stderr:
-        pytest.skip(out.stderr)
     assert out.returncode == 0, out.stderr
     assert "--env" in out.stdout and "(default:" in out.stdout
     assert "Failed to import" not in out.stdout + out.stderr

@@ -27,6 +27,26 @@ class TargetParams:
     decay: jax.Array  # float32 scalar, learner updates; inf for a fixed n
 
 
+def validate_replay(config) -> None:
+    """Checks every replay agent shares: the buffer holds a window per lane, the batch fits."""
+    from anstep_jax.config import ConfigError
+
+    if config.buffer_size < config.num_envs:
+        raise ConfigError(f"--buffer-size ({config.buffer_size}) must be >= --num-envs ({config.num_envs})")
+    per_lane = config.buffer_size // config.num_envs
+    if per_lane < config.window:
+        raise ConfigError(
+            f"the buffer holds {per_lane} steps per env lane, fewer than one window of "
+            f"{config.window} steps: raise --buffer-size or lower n / n-max / trace-length"
+        )
+    if config.batch_size < 1:
+        raise ConfigError(f"--batch-size must be >= 1, got {config.batch_size}")
+    if config.batch_size > config.buffer_size:
+        raise ConfigError(f"--batch-size ({config.batch_size}) exceeds --buffer-size ({config.buffer_size})")
+    if config.updates_per_iter < 1:
+        raise ConfigError(f"--updates-per-iter must be >= 1, got {config.updates_per_iter}")
+
+
 def decay_in_updates(config: RunConfig, buffer_size: int, updates_per_iter: int) -> float:
     """``--decay`` converted to learner updates (see :mod:`anstep_jax.config` on units)."""
     if config.decay_unit == "updates":

@@ -47,6 +47,7 @@ from anstep_jax.agents.common import (
     scan_iterations,
     strong_types,
     target_params,
+    validate_replay,
 )
 from anstep_jax.agents.dqn import evaluate_discrete as evaluate
 from anstep_jax.config import ConfigError, RunConfig, _f
@@ -91,20 +92,7 @@ class SACConfig(RunConfig):
             raise ConfigError(f"--store-env-state is only supported for gymnax envs, not {self.env!r}")
         if self.episode_length < 1:
             raise ConfigError(f"--episode-length must be >= 1, got {self.episode_length}")
-        if self.buffer_size < self.num_envs:
-            raise ConfigError(f"--buffer-size ({self.buffer_size}) must be >= --num-envs ({self.num_envs})")
-        per_lane = self.buffer_size // self.num_envs
-        if per_lane < self.window:
-            raise ConfigError(
-                f"the buffer holds {per_lane} steps per env lane, fewer than one window of "
-                f"{self.window} steps: raise --buffer-size or lower n / n-max / trace-length"
-            )
-        if self.batch_size < 1:
-            raise ConfigError(f"--batch-size must be >= 1, got {self.batch_size}")
-        if self.batch_size > self.buffer_size:
-            raise ConfigError(f"--batch-size ({self.batch_size}) exceeds --buffer-size ({self.buffer_size})")
-        if self.updates_per_iter < 1:
-            raise ConfigError(f"--updates-per-iter must be >= 1, got {self.updates_per_iter}")
+        validate_replay(self)
         if not self.lr > 0:
             raise ConfigError(f"--lr must be > 0, got {self.lr}")
         if self.learning_starts < 0:

@@ -44,6 +44,7 @@ from anstep_jax.agents.common import (
     scan_iterations,
     target_params,
     tree_select,
+    validate_replay,
 )
 from anstep_jax.config import ConfigError, RunConfig, _f
 
@@ -91,14 +92,7 @@ class TabularConfig(RunConfig):
                 raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if self.num_actions < 2:
             raise ConfigError(f"--num-actions must be >= 2, got {self.num_actions}")
-        if self.buffer_size < self.num_envs:
-            raise ConfigError(f"--buffer-size ({self.buffer_size}) must be >= --num-envs ({self.num_envs})")
-        per_lane = self.buffer_size // self.num_envs
-        if per_lane < self.window:
-            raise ConfigError(
-                f"the buffer holds {per_lane} steps per env lane, fewer than one window of "
-                f"{self.window} steps: raise --buffer-size or lower n"
-            )
+        validate_replay(self)
         if not 0.0 < self.alpha <= 1.0:
             raise ConfigError(f"--alpha must be in (0, 1], got {self.alpha}")
         if self.learning_starts < 0:
