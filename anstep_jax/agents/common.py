@@ -105,6 +105,18 @@ def scan_iterations(iteration, state, variant: TargetParams, chunk, iters_per_ch
     return jax.lax.scan(lambda s, it: iteration(s, variant, it), state, its)
 
 
+def learn_if(learning, update, state, variant: TargetParams, key, num_updates: int, zero_metrics):
+    """``num_updates`` gradient updates (a scan of ``update(state, variant, key)``) when
+    ``learning`` (an unbatched bool, so the ``lax.cond`` stays a real branch), else nothing;
+    returns the state and the updates' mean metrics (``zero_metrics`` when skipped)."""
+
+    def learn(s):
+        s, m = jax.lax.scan(lambda s, k: update(s, variant, k), s, jax.random.split(key, num_updates))
+        return s, jax.tree.map(jnp.mean, m)
+
+    return jax.lax.cond(learning, learn, lambda s: (s, zero_metrics), state)
+
+
 def chunk_metrics(m: dict, *, env_steps, updates, eval_return, finite_of, extra_means=(),
                   **extra) -> dict:
     """Per-chunk metrics from per-iteration metrics ``m`` (learning metrics averaged over the

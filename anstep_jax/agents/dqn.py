@@ -28,6 +28,7 @@ from anstep_jax.agents.common import (
     TargetParams,
     Trainer,
     chunk_metrics,
+    learn_if,
     linear_schedule,
     scan_iterations,
     strong_types,
@@ -260,15 +261,8 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
                               env_steps=state.env_steps + num_envs,
                               episode_return=ep_ret * (1.0 - ended))
 
-        def learn(state):
-            def one(s, k):
-                return update(s, variant, k)
-
-            state, m = jax.lax.scan(one, state, jax.random.split(k_upd, config.updates_per_iter))
-            return state, jax.tree.map(jnp.mean, m)
-
-        state, m = jax.lax.cond(it >= learning_start_iter, learn,
-                                lambda s: (s, zero_update_metrics), state)
+        state, m = learn_if(it >= learning_start_iter, update, state, variant, k_upd,
+                            config.updates_per_iter, zero_update_metrics)
         state = state.replace(target_params=jax.lax.cond(
             it % target_every_iter == 0, lambda: state.params, lambda: state.target_params))
         m = dict(m, learning=(it >= learning_start_iter).astype(jnp.float32),

@@ -44,6 +44,7 @@ from anstep_jax.agents.common import (
     TargetParams,
     Trainer,
     chunk_metrics,
+    learn_if,
     scan_iterations,
     strong_types,
     target_params,
@@ -451,14 +452,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
                               env_steps=state.env_steps + num_envs,
                               episode_return=ep_ret * (1.0 - ended))
 
-        def learn(state):
-            def one(s, k):
-                return update(s, variant, k)
-
-            state, m = jax.lax.scan(one, state, jax.random.split(k_upd, config.updates_per_iter))
-            return state, jax.tree.map(jnp.mean, m)
-
-        state, m = jax.lax.cond(warmup, lambda s: (s, zero_update_metrics), learn, state)
+        state, m = learn_if(~warmup, update, state, variant, k_upd, config.updates_per_iter,
+                            zero_update_metrics)
         m = dict(m, learning=(~warmup).astype(jnp.float32),
                  episodes=jnp.sum(ended), episode_return_sum=jnp.sum(ended * ep_ret))
         return state, m

@@ -40,6 +40,7 @@ from anstep_jax.agents.common import (
     TargetParams,
     Trainer,
     chunk_metrics,
+    learn_if,
     linear_schedule,
     scan_iterations,
     target_params,
@@ -316,15 +317,8 @@ def make_trainer(config: TabularConfig, window: int | None = None) -> Trainer:
                               env_steps=state.env_steps + num_envs,
                               episode_return=ep_ret * (1.0 - ended))
 
-        def learn(state):
-            def one(s, k):
-                return update(s, variant, k)
-
-            state, m = jax.lax.scan(one, state, jax.random.split(k_upd, config.updates_per_iter))
-            return state, jax.tree.map(jnp.mean, m)
-
-        state, m = jax.lax.cond(it >= learning_start_iter, learn,
-                                lambda s: (s, zero_update_metrics), state)
+        state, m = learn_if(it >= learning_start_iter, update, state, variant, k_upd,
+                            config.updates_per_iter, zero_update_metrics)
         m = dict(m, learning=(it >= learning_start_iter).astype(jnp.float32),
                  episodes=jnp.sum(ended), episode_return_sum=jnp.sum(ended * ep_ret))
         return state, m
