@@ -293,6 +293,8 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--out", default="")
     p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,floor,seeds,updates")
+    p.add_argument("--order", default="floor,ours,brax,seeds,updates",
+                   help="comma list: the order the parts run in (cheap, most informative first)")
     p.add_argument("--seed-steps", type=int, default=None, help="steps of the 1-vs-8-seed comparison")
     p.add_argument("--reset-every", type=int, default=16,
                    help="also run ours n=1 with SACConfig.reset_every=K (brax tasks; 0: skip the row)")
@@ -314,6 +316,10 @@ def main(argv=None):
             setattr(a, k, v)
     a.lr, a.gamma, a.decay, a.decay_unit, a.target_entropy_scale = 6e-4, 0.99, 0.25, "buffer", 0.5
     skip = set(filter(None, a.skip.split(",")))
+    known = {"brax", "ours", "floor", "seeds", "updates"}
+    unknown = sorted((skip | set(filter(None, a.order.split(",")))) - known)
+    if unknown:
+        p.error(f"unknown part(s) {unknown}; parts are {sorted(known)}")
     rows = []
     print(f"devices: {jax.devices()}  env {a.env}  steps {a.steps}", flush=True)
     def add(new):
@@ -322,24 +328,36 @@ def main(argv=None):
         for r in new:
             print(r, flush=True)
 
-    if "brax" not in skip:
+    def part_brax():
         add(run_brax_sac(a))
-    if "ours" not in skip:
+
+    def part_ours():
         add(run_ours(a, "ours n=1", target="nstep", n=1))
         add(run_ours(a, "ours adaptive (n_max 32)", target="adaptive"))
         if a.reset_every and a.env in envs_lib.BRAX_ENVS:
             add(run_ours(a, f"ours n=1, resets pooled every {a.reset_every} steps", target="nstep",
                          n=1, reset_every=a.reset_every))
-    if "floor" not in skip:
+
+    def part_floor():
         add(run_floor(a))
-    if "seeds" not in skip:
+
+    def part_seeds():
         b = argparse.Namespace(**vars(a))
         b.steps, b.num_evals = a.seed_steps, 2
         for s in (1, 8):
             add(run_ours(b, f"ours n=1, {s} seed(s) vmapped, {b.steps} steps", seeds=s,
                          target="nstep", n=1, eval_episodes=1))
-    if "updates" not in skip:
+
+    def part_updates():
         add(run_update_costs(a))
+
+    parts = dict(brax=part_brax, ours=part_ours, floor=part_floor, seeds=part_seeds, updates=part_updates)
+    order = [x for x in a.order.split(",") if x]
+    t_start = time.perf_counter()
+    for name in order:
+        if name not in skip:
+            print(f"== part {name} (at {time.perf_counter() - t_start:.1f} s)", flush=True)
+            parts[name]()
 
     ref = next((r["steps_per_s"] for r in rows if r["name"].startswith("brax SAC")), math.nan)
     floor = next((r["steps_per_s"] for r in rows if r["name"].startswith("simulator: our")), math.nan)
