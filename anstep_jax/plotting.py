@@ -10,11 +10,13 @@ import numpy as np
 
 
 def read_curves(run_dir: Path | str) -> dict[str, dict[int, dict[int, float]]]:
-    """``{variant: {seed: {env_steps: eval_return}}}`` from one run's metrics.csv."""
+    """``{variant: {seed: {env_steps: eval_return}}}`` from one run's metrics.csv; the steps are
+    those of the evaluated policy (``eval_env_steps``, where the run has it)."""
     out: dict[str, dict[int, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
     with (Path(run_dir) / "metrics.csv").open() as fh:
         for row in csv.DictReader(fh):
-            out[row["variant"]][int(row["seed"])][int(row["env_steps"])] = float(row["eval_return"])
+            steps = int(row.get("eval_env_steps") or row["env_steps"])
+            out[row["variant"]][int(row["seed"])][steps] = float(row["eval_return"])
     return out
 
 

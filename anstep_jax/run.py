@@ -52,8 +52,8 @@ RUN_FILES = ("config.json", "metrics.csv", "summary.json", "curve.png")
 RUN_DIRS = ("checkpoints", "tb")
 METRIC_COLUMNS = (
     "chunk", "env_steps", "seed", "variant", "eval_return", "train_return", "mean_n_effective",
-    "mean_policy_age", "loss", "q_mean", "updates", "sps", "wall_s",
-)
+    "mean_policy_age", "loss", "q_mean", "updates", "sps", "wall_s", "eval_env_steps",
+)  # eval_env_steps (last, added later): the env steps of the evaluated policy; absent in old runs
 TIMING_COLUMNS = ("sps", "wall_s")  # the only columns that differ between identical runs
 # Fields that may change on --resume: they do not change what is computed.
 RESUME_MAY_CHANGE = {"resume", "overwrite", "progress", "out", "config", "keep", "checkpoint_every",
@@ -219,7 +219,8 @@ def _read_metrics(path: Path, upto_chunk: int) -> list[dict[str, str]]:
                 continue
             try:
                 if int(row["chunk"]) < upto_chunk:
-                    rows.append({k: row[k] for k in METRIC_COLUMNS})
+                    rows.append({k: row.get(k) or (row["env_steps"] if k == "eval_env_steps" else "")
+                                 for k in METRIC_COLUMNS})
             except (ValueError, KeyError):
                 continue
     return rows
@@ -269,7 +270,9 @@ class _TensorBoard:
             if w is None:
                 continue
             step = int(r["env_steps"])
-            for k in ("eval_return", "train_return", "mean_n_effective", "mean_policy_age", "loss", "q_mean"):
+            if math.isfinite(float(r["eval_return"])):
+                w.add_scalar("eval_return", float(r["eval_return"]), int(r.get("eval_env_steps") or step))
+            for k in ("train_return", "mean_n_effective", "mean_policy_age", "loss", "q_mean"):
                 v = float(r[k])
                 if math.isfinite(v):
                     w.add_scalar(k, v, step)

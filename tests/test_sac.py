@@ -255,3 +255,41 @@ def test_pendulum_learns():
     final = np.asarray(m["eval_return"])[:, -1]
     assert np.all(np.asarray(m["finite"]))
     assert final.mean() >= -400.0, final  # random policy: about -1200 .. -1500
+
+
+# ------------------------------------------------------------------------------- lockstep eval
+def test_lockstep_eval_needs_a_whole_episode_per_chunk():
+    with pytest.raises(ConfigError, match="eval-lockstep needs --eval-every >= num_envs"):
+        tiny_config(eval_lockstep=True, eval_every=398).validate()  # 2 envs x 200 steps
+    tiny_config(eval_lockstep=True, eval_every=400).validate()
+
+
+def test_lockstep_eval_equals_sequential_eval_of_the_chunk_start_policy():
+    """Chunk 0's lockstep evaluation (eval envs stepped with the training envs, while training
+    changes the live policy) returns what a separate sequential evaluation of the chunk's starting
+    policy returns; the last chunk evaluates the final policy (its env steps, its return)."""
+    cfg = tiny_config(eval_lockstep=True, eval_every=400, steps=800, eval_episodes=3,
+                      learning_starts=100, buffer_size=512)
+    learner = sac.make_learner(cfg)
+    trainer, parts = learner.trainer, learner.parts
+    env = parts.env
+    state0 = jax.jit(trainer.init)(jax.random.PRNGKey(3), trainer.variant)
+    run_chunk = jax.jit(trainer.run_chunk)
+    state1, m0 = run_chunk(state0, trainer.variant, 0)
+    state2, m1 = run_chunk(state1, trainer.variant, 1)
+    assert run_chunk._cache_size() == 1  # the chunk index is data, the last chunk too
+
+    def sequential(state, key):
+        def pol(k, obs):
+            mean, _ = parts.policy(state.params.actor, state.obs_norm, obs)
+            return parts.to_env_action(jnp.tanh(mean))
+        return float(sac.evaluate(env, pol, key, 3, env.max_episode_steps))
+
+    _, k_lock = jax.random.split(state0.key)
+    want0 = sequential(state0, k_lock)
+    assert float(m0["eval_return"]) == pytest.approx(want0, rel=1e-5, abs=1e-3)
+    assert int(m0["eval_env_steps"]) == 0 and int(m0["env_steps"]) == 400
+    # The policy changed during chunk 0, so evaluating the end policy gives another number.
+    assert abs(sequential(state1, k_lock) - want0) > 1e-3
+    assert int(m1["eval_env_steps"]) == int(m1["env_steps"]) == 800
+    assert int(state2.update_count) == 800 // 2 - 100 // 2

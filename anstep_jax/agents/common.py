@@ -118,9 +118,11 @@ def learn_if(learning, update, state, variant: TargetParams, key, num_updates: i
 
 
 def chunk_metrics(m: dict, *, env_steps, updates, eval_return, finite_of, extra_means=(),
-                  **extra) -> dict:
+                  eval_env_steps=None, **extra) -> dict:
     """Per-chunk metrics from per-iteration metrics ``m`` (learning metrics averaged over the
-    iterations that learned; ``train_return`` over the episodes that ended in the chunk)."""
+    iterations that learned; ``train_return`` over the episodes that ended in the chunk).
+    ``eval_env_steps``: the training env steps of the policy ``eval_return`` evaluated (default
+    ``env_steps``, the chunk's end; SAC's lockstep evaluation measures the chunk's start)."""
     learning = m["learning"]
     denom = jnp.maximum(jnp.sum(learning), 1.0)
     episodes = jnp.sum(m["episodes"])
@@ -132,6 +134,7 @@ def chunk_metrics(m: dict, *, env_steps, updates, eval_return, finite_of, extra_
         env_steps=env_steps,
         updates=updates,
         eval_return=eval_return,
+        eval_env_steps=env_steps if eval_env_steps is None else eval_env_steps,
         train_return=jnp.where(episodes > 0,
                                jnp.sum(m["episode_return_sum"]) / jnp.maximum(episodes, 1.0), jnp.nan),
         mean_n_effective=mean_learning(m["n_effective"]),

@@ -81,6 +81,11 @@ class SACConfig(RunConfig):
     max_grad_norm: float = _f(0.0, "global gradient-norm clip (0: off)")
     eval_every: int = _f(30_000, "environment steps between deterministic evaluations")
     eval_episodes: int = _f(16, "evaluation episodes (run in parallel)")
+    eval_lockstep: bool = _f(False, "step the evaluation episodes inside the training env step "
+                             "(one batched physics call: free on a latency-bound simulator such "
+                             "as MJX); each chunk then evaluates the policy of its start, and the "
+                             "last chunk adds a sequential evaluation of the final policy; needs "
+                             "eval_every >= num_envs * episode length")
     steps: int = _f(300_000, "environment steps per seed")
     reset_every: int = _f(0, "brax tasks: 0 computes a fresh reset inside every env step (under "
                           "vmap, for every env); K > 0 draws each env's next initial state every K "
@@ -98,6 +103,14 @@ class SACConfig(RunConfig):
             raise ConfigError(f"--episode-length must be >= 1, got {self.episode_length}")
         if self.reset_every < 0:
             raise ConfigError(f"--reset-every must be >= 0, got {self.reset_every}")
+        if self.eval_lockstep:
+            episode = (self.episode_length if self.env in envs_lib.BRAX_ENVS
+                       else envs_lib.make_env(self.env).max_episode_steps)
+            if self.iters_per_eval < episode:
+                raise ConfigError(
+                    f"--eval-lockstep needs --eval-every >= num_envs * episode length = "
+                    f"{self.num_envs * episode} (a whole evaluation episode within each chunk), "
+                    f"got {self.eval_every}")
         validate_replay(self)
         if not self.lr > 0:
             raise ConfigError(f"--lr must be > 0, got {self.lr}")
@@ -149,6 +162,20 @@ class SACParams:
 
 
 @struct.dataclass
+class LockstepEval:
+    """Evaluation episodes stepped with the training envs (``SACConfig.eval_lockstep``): the
+    deterministic policy of a snapshot taken at the chunk's start, ``E = eval_episodes`` envs."""
+
+    actor: dict  # the snapshot's actor parameters
+    obs_norm: ObsNorm  # and its observation normaliser
+    env_state: object  # [E]
+    obs: jax.Array  # [E, ...]
+    episode_return: jax.Array  # [E], of each env's first episode
+    alive: jax.Array  # [E], 1 until that episode ends
+    env_steps: jax.Array  # env steps of training when the snapshot was taken
+
+
+@struct.dataclass
 class SACState:
     params: SACParams
     target_critic: dict
@@ -163,6 +190,7 @@ class SACState:
     update_count: jax.Array  # learner updates so far (the policy-age clock)
     env_steps: jax.Array
     episode_return: jax.Array  # [num_envs]
+    lockstep: LockstepEval | None = None  # only with SACConfig.eval_lockstep
 
 
 # ---------------------------------------------------------------------------- tanh-Gaussian policy
@@ -317,6 +345,20 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
     target_entropy = -config.target_entropy_scale * act_dim
     store_state = bool(config.store_env_state)
     raw_step = _gymnax_true_next_state(config.env) if store_state else None
+    lockstep, num_eval = bool(config.eval_lockstep), config.eval_episodes
+
+    def deterministic_action(actor_params, obs_norm, obs):
+        mean, _ = policy(actor_params, obs_norm, obs)
+        return to_env_action(jnp.tanh(mean))
+
+    def start_lockstep(key, params, obs_norm, env_steps) -> LockstepEval:
+        """Fresh evaluation episodes for the current policy.  The reset keys are those of
+        :func:`evaluate` with the same ``key``, so both evaluate the same initial states."""
+        key_reset, _ = jax.random.split(key)
+        obs, env_state = jax.vmap(env.reset)(jax.random.split(key_reset, num_eval))
+        return LockstepEval(actor=params.actor, obs_norm=obs_norm, env_state=env_state, obs=obs,
+                            episode_return=jnp.zeros(num_eval), alive=jnp.ones(num_eval),
+                            env_steps=jnp.asarray(env_steps, jnp.int32))
 
     def make_tx():
         clip = optax.clip_by_global_norm(config.max_grad_norm) if config.max_grad_norm > 0 else optax.identity()
@@ -362,6 +404,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             env_steps=jnp.int32(0),
             episode_return=jnp.zeros(num_envs),
         )
+        if lockstep:
+            state = state.replace(lockstep=start_lockstep(key, params, state.obs_norm, 0))
         return strong_types(state)
 
     compute_target = parts.retrace_target if is_retrace else parts.nstep_target
@@ -438,8 +482,24 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             return sample_tanh_gaussian(k_act, mean, log_std)
 
         action, log_mu = jax.lax.cond(warmup, random_act, policy_act, None)
-        env_state, st = jax.vmap(env.step)(jax.random.split(k_env, num_envs), state.env_state,
-                                           to_env_action(action))
+        if lockstep:  # one batched step of the training envs and the evaluation envs
+            ev = state.lockstep
+            both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), state.env_state, ev.env_state)
+            both_action = jnp.concatenate(
+                [to_env_action(action), deterministic_action(ev.actor, ev.obs_norm, ev.obs)])
+            both, both_st = jax.vmap(env.step)(jax.random.split(k_env, num_envs + num_eval), both,
+                                               both_action)
+            env_state, eval_env_state = (jax.tree.map(lambda x: x[:num_envs], both),
+                                         jax.tree.map(lambda x: x[num_envs:], both))
+            st, est = (jax.tree.map(lambda x: x[:num_envs], both_st),
+                       jax.tree.map(lambda x: x[num_envs:], both_st))
+            eval_ended = jnp.maximum(est.terminated, est.truncated).astype(jnp.float32)
+            ev = ev.replace(env_state=eval_env_state, obs=est.obs,
+                            episode_return=ev.episode_return + ev.alive * est.reward,
+                            alive=ev.alive * (1.0 - eval_ended))
+        else:
+            env_state, st = jax.vmap(env.step)(jax.random.split(k_env, num_envs), state.env_state,
+                                               to_env_action(action))
         if env.refresh_starts is not None:  # pooled resets: the reset physics every K-th step only
             keys = jax.random.split(jax.random.fold_in(k_env, 1), num_envs)
             env_state = jax.lax.cond(it % config.reset_every == 0,
@@ -462,6 +522,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
                               obs_norm=state.obs_norm.update(state.obs),
                               env_steps=state.env_steps + num_envs,
                               episode_return=ep_ret * (1.0 - ended))
+        if lockstep:
+            state = state.replace(lockstep=ev)
 
         state, m = learn_if(~warmup, update, state, variant, k_upd, config.updates_per_iter,
                             zero_update_metrics)
@@ -469,20 +531,35 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
                  episodes=jnp.sum(ended), episode_return_sum=jnp.sum(ended * ep_ret))
         return state, m
 
+    def sequential_eval(state: SACState, key):
+        """Mean return of ``eval_episodes`` parallel episodes of the deterministic policy, run
+        after training (``env.max_episode_steps`` sequential env steps)."""
+        def deterministic_policy(k, obs):
+            del k
+            return deterministic_action(state.params.actor, state.obs_norm, obs)
+
+        return evaluate(env, deterministic_policy, key, num_eval, env.max_episode_steps)
+
     def run_chunk(state: SACState, variant: TargetParams, chunk):
+        if lockstep:  # evaluate this chunk's starting policy alongside its training
+            key, k_lock = jax.random.split(state.key)
+            state = state.replace(key=key, lockstep=start_lockstep(
+                k_lock, state.params, state.obs_norm, state.env_steps))
         state, m = scan_iterations(iteration, state, variant, chunk, iters_per_chunk)
         key, k_eval = jax.random.split(state.key)
         state = state.replace(key=key)
-
-        def deterministic_policy(k, obs):
-            del k
-            mean, _ = policy(state.params.actor, state.obs_norm, obs)
-            return to_env_action(jnp.tanh(mean))
-
-        eval_return = evaluate(env, deterministic_policy, k_eval, config.eval_episodes,
-                               env.max_episode_steps)
+        if lockstep:
+            # The last chunk also evaluates the final policy, sequentially (its lockstep result,
+            # of the chunk's start, is dropped): a run's last row is always its final policy.
+            last = jnp.asarray(chunk) == config.num_evals - 1
+            eval_return, eval_env_steps = jax.lax.cond(
+                last, lambda s: (sequential_eval(s, k_eval), s.env_steps),
+                lambda s: (jnp.mean(s.lockstep.episode_return), s.lockstep.env_steps), state)
+        else:
+            eval_return, eval_env_steps = sequential_eval(state, k_eval), state.env_steps
         metrics = chunk_metrics(
             m, env_steps=state.env_steps, updates=state.update_count, eval_return=eval_return,
+            eval_env_steps=eval_env_steps,
             finite_of=(state.params, m["loss"], m["q_mean"], m["actor_loss"]),
             extra_means=("actor_loss", "target_mean", "entropy"),
             alpha=jnp.exp(state.params.log_alpha), target_net_evals=jnp.float32(target_evals))
