@@ -181,22 +181,28 @@ def run_ours(a, name, seeds=1, **kw) -> dict:
     chunk_fn = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, None, None)), donate_argnums=0)
     t0 = time.perf_counter()
     state = init(keys, variant)
+    compiled = chunk_fn.lower(state, variant, jnp.int32(0)).compile()  # compile apart from the run
+    compile_s = time.perf_counter() - t0
+    print(f"  {name}: compiled in {compile_s:.1f} s", flush=True)
+    t_run = time.perf_counter()
     chunk_times, evals = [], []
     for c in range(trainer.num_chunks):
         t = time.perf_counter()
-        state, m = chunk_fn(state, variant, c)
+        state, m = compiled(state, variant, jnp.int32(c))
         jax.block_until_ready(m)
         chunk_times.append(time.perf_counter() - t)
         evals.append(float(np.mean(np.asarray(m["eval_return"]))))
         n_eff = float(np.mean(np.asarray(m["mean_n_effective"])))
         print(f"  {name}: chunk {c + 1}/{trainer.num_chunks} in {chunk_times[-1]:.1f} s "
-              f"(at {time.perf_counter() - t0:.1f} s), eval {evals[-1]:.1f}", flush=True)
-    wall = time.perf_counter() - t0
-    steady = chunk_times[1:] if len(chunk_times) > 1 else chunk_times
-    sps = trainer.steps_per_chunk * seeds / (sum(steady) / len(steady))
-    return dict(name=name, wall_s=wall, env_steps=trainer.steps_per_chunk * trainer.num_chunks,
-                steps_per_s=sps, first_eval_s=chunk_times[0] + 0.0, final_return=evals[-1],
-                seeds=seeds, mean_n_effective=n_eff)
+              f"(at {time.perf_counter() - t0:.1f} s), eval {evals[-1]:.1f} of the policy at "
+              f"{int(np.max(np.asarray(m['eval_env_steps'])))} steps", flush=True)
+    run_s = time.perf_counter() - t_run
+    steps = trainer.steps_per_chunk * trainer.num_chunks
+    # Env steps per second of the whole run after compilation, evaluations included (as brax's).
+    return dict(name=name, wall_s=time.perf_counter() - t0, env_steps=steps,
+                steps_per_s=steps * seeds / run_s, first_eval_s=compile_s, final_return=evals[-1],
+                seeds=seeds, mean_n_effective=n_eff, run_s=run_s,
+                chunk_s=";".join(f"{x:.2f}" for x in chunk_times))
 
 
 def run_floor(a) -> list[dict]:
@@ -292,12 +298,16 @@ def main(argv=None):
     p.add_argument("--env", default=None)
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--out", default="")
-    p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,floor,seeds,updates")
-    p.add_argument("--order", default="floor,ours,brax,seeds,updates",
+    p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,ours_more,floor,seeds,updates")
+    p.add_argument("--order", default="floor,ours,brax,ours_more,seeds,updates",
                    help="comma list: the order the parts run in (cheap, most informative first)")
     p.add_argument("--seed-steps", type=int, default=None, help="steps of the 1-vs-8-seed comparison")
     p.add_argument("--reset-every", type=int, default=16,
                    help="also run ours n=1 with SACConfig.reset_every=K (brax tasks; 0: skip the row)")
+    p.add_argument("--eval-lockstep", type=int, default=1,
+                   help="1: our runs step their evaluation episodes with the training envs "
+                        "(SACConfig.eval_lockstep) and one extra n=1 row evaluates sequentially; "
+                        "0: all sequential")
     p.add_argument("--num-evals", type=int, default=None,
                    help="evaluations per run; each is one whole episode of sequential env steps "
                         "(1000 MJX steps, ~20 s on halfcheetah), the same for brax and ours")
@@ -316,7 +326,7 @@ def main(argv=None):
             setattr(a, k, v)
     a.lr, a.gamma, a.decay, a.decay_unit, a.target_entropy_scale = 6e-4, 0.99, 0.25, "buffer", 0.5
     skip = set(filter(None, a.skip.split(",")))
-    known = {"brax", "ours", "floor", "seeds", "updates"}
+    known = {"brax", "ours", "ours_more", "floor", "seeds", "updates"}
     unknown = sorted((skip | set(filter(None, a.order.split(",")))) - known)
     if unknown:
         p.error(f"unknown part(s) {unknown}; parts are {sorted(known)}")
@@ -331,12 +341,28 @@ def main(argv=None):
     def part_brax():
         add(run_brax_sac(a))
 
+    if a.eval_lockstep:
+        try:
+            our_config(a, eval_lockstep=True).validate()
+        except Exception as e:  # a chunk shorter than an episode: evaluate sequentially
+            print(f"lockstep evaluation off: {e}", flush=True)
+            a.eval_lockstep = 0
+
     def part_ours():
-        add(run_ours(a, "ours n=1", target="nstep", n=1))
-        add(run_ours(a, "ours adaptive (n_max 32)", target="adaptive"))
+        add(run_ours(a, "ours n=1" + lock_tag(), target="nstep", n=1, eval_lockstep=bool(a.eval_lockstep)))
+
+    def lock_tag():
+        return ", lockstep eval" if a.eval_lockstep else ""
+
+    def part_ours_more():
+        lock = dict(eval_lockstep=bool(a.eval_lockstep))
+        tag = lock_tag()
+        if a.eval_lockstep:  # the same run with evaluations after each chunk, as brax does them
+            add(run_ours(a, "ours n=1, sequential eval", target="nstep", n=1))
+        add(run_ours(a, "ours adaptive (n_max 32)" + tag, target="adaptive", **lock))
         if a.reset_every and a.env in envs_lib.BRAX_ENVS:
-            add(run_ours(a, f"ours n=1, resets pooled every {a.reset_every} steps", target="nstep",
-                         n=1, reset_every=a.reset_every))
+            add(run_ours(a, f"ours n=1, resets pooled every {a.reset_every} steps" + tag,
+                         target="nstep", n=1, reset_every=a.reset_every, **lock))
 
     def part_floor():
         add(run_floor(a))
@@ -351,7 +377,8 @@ def main(argv=None):
     def part_updates():
         add(run_update_costs(a))
 
-    parts = dict(brax=part_brax, ours=part_ours, floor=part_floor, seeds=part_seeds, updates=part_updates)
+    parts = dict(brax=part_brax, ours=part_ours, ours_more=part_ours_more, floor=part_floor,
+                 seeds=part_seeds, updates=part_updates)
     order = [x for x in a.order.split(",") if x]
     t_start = time.perf_counter()
     for name in order:

@@ -5,15 +5,16 @@
 agent: sac
 config:
   env: hopper
-  steps: 1000000
+  steps: 1024000  # 8 chunks of 128k steps (1000 iterations x 128 envs)
   seeds: 8
   num_envs: 128
   batch_size: 512
   updates_per_iter: 64
   lr: 0.0006
   gamma: 0.99
-  eval_every: 50000
+  eval_every: 128000
+  eval_lockstep: true  # eval episodes ride in the training env step: free on MJX; see docs/sac.md
   eval_episodes: 16
-  checkpoint_every: 4
+  checkpoint_every: 2
 variants:
   - {label: retrace, target: retrace, trace_length: 32}
