@@ -577,6 +577,8 @@ def run(
                 **{k: _fmt_value(metrics[k][r]) for k in METRIC_COLUMNS if k in metrics},
                 "sps": round(sps, 1), "wall_s": wall,
             } for r in range(rows_n)]
+            for row in new_rows:  # trainers without it evaluate the chunk's end policy
+                row.setdefault("eval_env_steps", row.get("env_steps", ""))
             rows.extend(new_rows)
             metrics_out.append(new_rows)
             tb.add(new_rows)
