@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # GPU session 3: the MinAtar comparison (adaptive, n=3, n=1; 8 seeds; one program per game).
-# The five games run as five processes side by side on the one GPU (PARALLEL=1, the default):
-# compiling is CPU-bound (16 cores there) and each program alone is launch-bound, so they overlap.
+# PARALLEL=1 (the default) runs the five games as five processes side by side on the one GPU:
+# compiling overlaps, but the GPU time-slices between processes (session 2: 36k env steps/s per
+# game that way); PARALLEL=0 runs them one after another, each alone on the GPU.
 # Each is cut at GAME_TIMEOUT seconds; metrics.csv keeps every evaluation reached (resumable from
 # the last checkpoint with the same command while the machine is warm).
 set -u
@@ -9,10 +10,15 @@ FINAL_OUT=$OUT; OUT=/tmp/res; rm -rf $OUT; mkdir -p $OUT
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/device.txt"; date -u >> "$OUT/device.txt"
 STEPS=${STEPS:-5000000}
+T0=$(date +%s)
+if [ -n "${T_TARGETS_SCAN:-}" ]; then  # first, alone: device time of the target kernel (50 calls in one scan)
+  timeout "$T_TARGETS_SCAN" python benchmarks/bench_targets.py --out "$OUT/targets_scan" --in-scan 50 --inner 1 --warmup 1 --repeats 5 --sections target > "$OUT/targets_scan.log" 2>&1
+  echo "targets in-scan rc=$? at $(( $(date +%s) - T0 )) s"
+fi
 one() {
   g=$1; RES=""; [ -f "/tmp/minatar/$g/config.json" ] && RES=--resume
   timeout "${GAME_TIMEOUT:-110}" python experiments/sweep.py "experiments/configs/minatar_$g.yaml" --out "/tmp/minatar/$g" --steps "$STEPS" $RES > "$OUT/$g.log" 2>&1
-  echo "$g rc=$?"; mkdir -p "$OUT/$g"; cp /tmp/minatar/$g/{metrics.csv,summary.json,config.json} "$OUT/$g/" 2>/dev/null
+  echo "$g rc=$? at $(( $(date +%s) - T0 )) s"; mkdir -p "$OUT/$g"; cp /tmp/minatar/$g/{metrics.csv,summary.json,config.json} "$OUT/$g/" 2>/dev/null
 }
 for g in ${GAMES:-breakout asterix freeway spaceinvaders seaquest}; do
   if [ "${PARALLEL:-1}" = 1 ]; then one "$g" & else one "$g"; fi

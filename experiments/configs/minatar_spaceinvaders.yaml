@@ -19,7 +19,7 @@ config:
   eval_episodes: 16
   eval_epsilon: 0.0
   gamma: 0.99
-  checkpoint_every: 3         # every 300k steps: a 10-minute GPU call reaches about 1M
+  checkpoint_every: 10        # every 1M steps (a checkpoint of 24 rows is 1.9-4.6 GB)
 variants:
   - {label: adaptive, target: adaptive, n_max: 8, decay: 0.25, decay_unit: buffer}
   - {label: n=3, target: nstep, n: 3}
