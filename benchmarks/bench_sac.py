@@ -143,7 +143,7 @@ def run_brax_sac(a) -> dict:
     brax_sac.train(
         environment=env, num_timesteps=a.steps, episode_length=episode, num_envs=a.num_envs,
         num_eval_envs=a.eval_episodes, learning_rate=a.lr, discounting=a.gamma, seed=0,
-        batch_size=a.batch_size, num_evals=a.num_evals, normalize_observations=True,
+        batch_size=a.batch_size, num_evals=a.brax_evals or a.num_evals, normalize_observations=True,
         reward_scaling=1.0, tau=0.005, min_replay_size=a.learning_starts,
         max_replay_size=a.buffer_size, grad_updates_per_step=a.updates_per_iter,
         deterministic_eval=True, progress_fn=progress, max_devices_per_host=1,
@@ -304,6 +304,8 @@ def main(argv=None):
     p.add_argument("--seed-steps", type=int, default=None, help="steps of the 1-vs-8-seed comparison")
     p.add_argument("--reset-every", type=int, default=16,
                    help="also run ours n=1 with SACConfig.reset_every=K (brax tasks; 0: skip the row)")
+    p.add_argument("--brax-evals", type=int, default=0,
+                   help="evaluations of brax's SAC (0: --num-evals); more give its rate sooner")
     p.add_argument("--eval-lockstep", type=int, default=1,
                    help="1: our runs step their evaluation episodes with the training envs "
                         "(SACConfig.eval_lockstep) and one extra n=1 row evaluates sequentially; "
