@@ -165,7 +165,8 @@ def our_config(a, **kw) -> sac.SACConfig:
     base = dict(env=a.env, episode_length=a.episode_length, num_envs=a.num_envs,
                 batch_size=a.batch_size, updates_per_iter=a.updates_per_iter, lr=a.lr,
                 gamma=a.gamma, buffer_size=a.buffer_size, learning_starts=a.learning_starts,
-                steps=a.steps, eval_every=max(a.num_envs, a.steps // a.num_evals),
+                # Chunks of whole iterations that cover --steps in exactly --num-evals chunks.
+                steps=a.steps, eval_every=a.num_envs * math.ceil(a.steps / a.num_evals / a.num_envs),
                 eval_episodes=a.eval_episodes, hidden=a.hidden, progress=False,
                 n_max=32, decay=a.decay, decay_unit=a.decay_unit, target_entropy_scale=a.target_entropy_scale)
     base.update(kw)
