@@ -19,7 +19,7 @@ cell() {  # name config extra-args...
   timeout "$LEFT" python experiments/sweep.py "experiments/configs/$c.yaml" --out "/tmp/runs/$n" "$@" > "$OUT/$n.log" 2>&1
   echo "$n rc=$?"; mkdir -p "$OUT/$n"; cp /tmp/runs/$n/{metrics.csv,summary.json,config.json} "$OUT/$n/" 2>/dev/null
 }
-for g in ${GAMES:-breakout asterix freeway spaceinvaders seaquest}; do cell "minatar_$g" "minatar_$g" & done
+for g in ${GAMES-breakout asterix freeway spaceinvaders seaquest}; do cell "minatar_$g" "minatar_$g" & done
 [ -n "${SAC_CELL-1}" ] && cell sac_halfcheetah sac_halfcheetah --only adaptive,n=1 --steps 1000000 &
 wait
 nvidia-smi --query-gpu=memory.used --format=csv,noheader >> "$OUT/device.txt"; echo "done at $(( $(date +%s) - T0 )) s"
