@@ -84,17 +84,24 @@ def suite_section(suite_dir: Path) -> str:
                          f"{r['iqm']:.2f} | [{r['lo']:.2f}, {r['hi']:.2f}] | {r['auc']:.2f} |")
         seen = set()
         for r in rows:
-            if r["part"] in seen or not r["wall_s"]:
+            if r["part"] in seen:
                 continue
             seen.add(r["part"])
             names = ", ".join(x["variant"] for x in rows if x["part"] == r["part"])
-            lines.append(f"\n{names}: wall {r['wall_s']:.0f} s for all of them in one program"
-                         + (f", {r['sps']:,.0f} env steps/s over all rows" if r["sps"] else "")
-                         + (f" ({r['device']})" if r["device"] else ""))
-            if r["status"] not in (None, "complete"):
+            if r["wall_s"]:
+                lines.append(f"\n{names}: wall {r['wall_s']:.0f} s for all of them in one program"
+                             + (f", {r['sps']:,.0f} env steps/s over all rows" if r["sps"] else "")
+                             + (f" ({r['device']})" if r["device"] else ""))
+            elif r["device"]:
+                lines.append(f"\n{names}: one program ({r['device']}); no summary.json (the process "
+                             "was killed before writing it), so no wall time")
+            planned = r["planned_steps"]
+            short = planned is not None and r["env_steps"] < planned
+            if r["status"] not in (None, "complete") or short:
                 done, total = r["evals"]
-                lines.append(f"\n**Cut short ({r['status']})**: {done} of {total} evaluations, "
-                             f"{r['env_steps']:,} of {r['planned_steps']:,} planned env steps per seed; "
+                counts = f"{done} of {total} evaluations, " if done is not None else ""
+                lines.append(f"\n**Cut short ({r['status'] or 'killed'})**: {counts}"
+                             f"{r['env_steps']:,} of {planned:,} planned env steps per seed; "
                              "the exploration schedule and every other setting are those of the full run.")
         lines.append("")
         all_final = np.concatenate(list(finals.values()))
