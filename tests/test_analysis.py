@@ -184,6 +184,24 @@ def test_decomposition_identity_and_n1(snapshot):
     assert int(dec["total"]["count"].sum()) == 32
 
 
+def test_sample_chunks_give_the_same_terms(snapshot):
+    """MC rollouts run in chunks of samples (bounded memory, ``sample_chunk``) give the numbers
+    of all samples at once; 5 does not divide 32, so the remainder chunk is covered too."""
+    cfg, state = snapshot
+    model = interfaces.tabular_model(cfg)
+
+    def terms(chunk):
+        t = D.error_terms(model, state.q, state.buffer, state.update_count, jax.random.PRNGKey(4),
+                          batch_size=32, window=8, grid=(1, 3, 8), h=G.horizon(cfg.gamma), k=3,
+                          sample_chunk=chunk)
+        return jax.tree.map(np.asarray, t)
+
+    whole, chunked = terms(None), terms(5)
+    for name in whole:
+        # float32 reassociation only (the residual is a difference of terms of size ~10)
+        np.testing.assert_allclose(chunked[name], whole[name], rtol=1e-5, atol=1e-4, err_msg=name)
+
+
 def test_residual_matches_paper_formula_on_chain_with_exact_values():
     """Paper Sec. 4.1: residual = gamma^n (E[Q - q](s_n) - E[Q - q](s~_n)) when q is exact."""
     gamma = 0.8

@@ -107,10 +107,11 @@ def fresh_trajectory_returns(rewards: Array, alive: Array, values: Array, gamma:
 
 
 @partial(jax.jit, static_argnames=("model", "batch_size", "window", "grid", "h", "k",
-                                   "next_state_field"))
+                                   "next_state_field", "sample_chunk"))
 def error_terms(model: AnalysisModel, params, buf: buffer_lib.BufferState, update_count: Array,
                 key: Array, *, batch_size: int, window: int, grid: tuple[int, ...], h: int, k: int,
-                next_state_field: str = "next_env_state") -> dict[str, Array]:
+                next_state_field: str = "next_env_state",
+                sample_chunk: int | None = None) -> dict[str, Array]:
     """Per-sample errors of paper Sec. 4.1 for ``batch_size`` replayed samples.
 
     Args:
@@ -122,6 +123,10 @@ def error_terms(model: AnalysisModel, params, buf: buffer_lib.BufferState, updat
       window: N, the largest n analysed (total error for every n in 1..N).
       grid: the n values of the full decomposition (each needs an MC ground truth at s_n).
       h: MC horizon (:func:`anstep_jax.analysis.groundtruth.horizon`), k: rollouts per estimate.
+      sample_chunk: the Monte Carlo rollouts run for this many samples at a time (``lax.map`` of a
+        vmap: the same numbers as all at once, in bounded memory; ``None``: all at once).  The
+        fresh-trajectory values alone hold ``batch * k * window`` network evaluations: 8.4M for
+        the full SAC setting, ~100 GB of activations at 256 hidden units.
 
     Returns a dict of arrays: ``age`` [B], ``max_n`` [B], ``q`` / ``q_se`` [B] (MC ground truth of
     q_pi(s, a) and its standard error), ``total_all`` [B, N] (``G^n - q`` for n = 1..N), and over the
@@ -161,8 +166,10 @@ def error_terms(model: AnalysisModel, params, buf: buffer_lib.BufferState, updat
         g_fresh, g_fresh_se = mean_and_se(fresh)
         return q, q_se, g_fresh, g_fresh_se
 
-    q, q_se, g_fresh, g_fresh_se = jax.vmap(per_sample)(
-        jax.random.split(k_q, batch_size), s0, a0, n_eff)
+    chunk = batch_size if sample_chunk is None else max(1, min(int(sample_chunk), batch_size))
+    q, q_se, g_fresh, g_fresh_se = jax.lax.map(
+        lambda args: per_sample(*args), (jax.random.split(k_q, batch_size), s0, a0, n_eff),
+        batch_size=chunk)
 
     # G^n on the stored behaviour trajectory, bootstrapped with the learned V_Q.
     next_obs_w = buffer_lib.gather_window(buf, win, "next_obs")  # [B, T, ...]
@@ -177,7 +184,7 @@ def error_terms(model: AnalysisModel, params, buf: buffer_lib.BufferState, updat
         col, key = args
         n_col = n_eff[:, col]
         s_n = buffer_lib.gather(buf, win, next_state_field, n_col - 1)
-        v, v_se = mc_q_batch(model, params, key, s_n, None, h, k)
+        v, v_se = mc_q_batch(model, params, key, s_n, None, h, k, sample_chunk=chunk)
         g = targets_lib.nstep_return(reward_w, discounts, n_col, v)
         return g, v_se
 

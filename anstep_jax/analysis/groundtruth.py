@@ -166,10 +166,14 @@ def mean_and_se(x: Array, axis: int = 0) -> tuple[Array, Array]:
 
 
 def mc_q_batch(model: AnalysisModel, params, key: Array, env_states, actions: Array | None,
-               h: int, k: int) -> tuple[Array, Array]:
-    """:func:`mc_estimate` vmapped over a batch ``[B]`` of states (and actions)."""
-    keys = jax.random.split(key, jax.tree.leaves(env_states)[0].shape[0])
+               h: int, k: int, sample_chunk: int | None = None) -> tuple[Array, Array]:
+    """:func:`mc_estimate` vmapped over a batch ``[B]`` of states (and actions), ``sample_chunk``
+    states at a time (``None``: all at once; the results are the same)."""
+    batch = jax.tree.leaves(env_states)[0].shape[0]
+    keys = jax.random.split(key, batch)
+    chunk = batch if sample_chunk is None else max(1, min(int(sample_chunk), batch))
     if actions is None:
-        return jax.vmap(lambda kk, s: mc_estimate(model, params, kk, s, None, h, k))(keys, env_states)
-    return jax.vmap(lambda kk, s, a: mc_estimate(model, params, kk, s, a, h, k))(
-        keys, env_states, actions)
+        return jax.lax.map(lambda ks: mc_estimate(model, params, ks[0], ks[1], None, h, k),
+                           (keys, env_states), batch_size=chunk)
+    return jax.lax.map(lambda ksa: mc_estimate(model, params, ksa[0], ksa[1], ksa[2], h, k),
+                       (keys, env_states, actions), batch_size=chunk)
