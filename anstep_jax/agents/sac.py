@@ -82,8 +82,9 @@ class SACConfig(RunConfig):
     eval_every: int = _f(30_000, "environment steps between deterministic evaluations")
     eval_episodes: int = _f(16, "evaluation episodes (run in parallel)")
     eval_lockstep: bool = _f(False, "step the evaluation episodes inside the training env step "
-                             "(one batched physics call: free on a latency-bound simulator such "
-                             "as MJX); each chunk then evaluates the policy of its start, and the "
+                             "(one batched physics call, instead of episode-length sequential "
+                             "steps after each chunk: for latency-bound simulators such as "
+                             "MJX); each chunk then evaluates the policy of its start, and the "
                              "last chunk adds a sequential evaluation of the final policy; needs "
                              "eval_every >= num_envs * episode length")
     steps: int = _f(300_000, "environment steps per seed")

@@ -14,7 +14,7 @@ config:
   lr: 0.0006
   gamma: 0.99
   eval_every: 128000
-  eval_lockstep: true  # eval episodes ride in the training env step: free on MJX; see docs/sac.md
+  eval_lockstep: true  # eval episodes ride in the training env step (one batched MJX call); see docs/sac.md
   eval_episodes: 16
   checkpoint_every: 2
 variants:
