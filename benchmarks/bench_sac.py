@@ -329,10 +329,6 @@ def main(argv=None):
             setattr(a, k, v)
     a.lr, a.gamma, a.decay, a.decay_unit, a.target_entropy_scale = 6e-4, 0.99, 0.25, "buffer", 0.5
     skip = set(filter(None, a.skip.split(",")))
-    known = {"brax", "ours", "ours_more", "floor", "seeds", "updates"}
-    unknown = sorted((skip | set(filter(None, a.order.split(",")))) - known)
-    if unknown:
-        p.error(f"unknown part(s) {unknown}; parts are {sorted(known)}")
     rows = []
     print(f"devices: {jax.devices()}  env {a.env}  steps {a.steps}", flush=True)
     def add(new):
@@ -351,15 +347,13 @@ def main(argv=None):
             print(f"lockstep evaluation off: {e}", flush=True)
             a.eval_lockstep = 0
 
-    def part_ours():
-        add(run_ours(a, "ours n=1" + lock_tag(), target="nstep", n=1, eval_lockstep=bool(a.eval_lockstep)))
+    lock = dict(eval_lockstep=bool(a.eval_lockstep))
+    tag = ", lockstep eval" if a.eval_lockstep else ""
 
-    def lock_tag():
-        return ", lockstep eval" if a.eval_lockstep else ""
+    def part_ours():
+        add(run_ours(a, "ours n=1" + tag, target="nstep", n=1, **lock))
 
     def part_ours_more():
-        lock = dict(eval_lockstep=bool(a.eval_lockstep))
-        tag = lock_tag()
         if a.eval_lockstep:  # the same run with evaluations after each chunk, as brax does them
             add(run_ours(a, "ours n=1, sequential eval", target="nstep", n=1))
         add(run_ours(a, "ours adaptive (n_max 32)" + tag, target="adaptive", **lock))
@@ -383,6 +377,9 @@ def main(argv=None):
     parts = dict(brax=part_brax, ours=part_ours, ours_more=part_ours_more, floor=part_floor,
                  seeds=part_seeds, updates=part_updates)
     order = [x for x in a.order.split(",") if x]
+    unknown = sorted((skip | set(order)) - set(parts))
+    if unknown:  # before any part runs
+        p.error(f"unknown part(s) {unknown}; parts are {sorted(parts)}")
     t_start = time.perf_counter()
     for name in order:
         if name not in skip:

@@ -100,6 +100,13 @@ def epsilon_greedy_probs(q: jax.Array, epsilon: jax.Array | float) -> jax.Array:
     return (1.0 - epsilon) * greedy + epsilon / num_actions
 
 
+def first_episode_return(ret, alive, st):
+    """Add one env step's reward to the return of each env's first episode: ``(ret, alive)``
+    after ``st`` (an ``EnvStep``); ``alive`` drops to 0 once that episode has ended."""
+    ended = jnp.maximum(st.terminated, st.truncated).astype(jnp.float32)
+    return ret + alive * st.reward, alive * (1.0 - ended)
+
+
 def evaluate_discrete(env, policy_fn, key, num_episodes: int, max_steps: int):
     """Mean undiscounted return of the first episode in ``num_episodes`` parallel envs.
 
@@ -113,8 +120,7 @@ def evaluate_discrete(env, policy_fn, key, num_episodes: int, max_steps: int):
         k_act, k_env = jax.random.split(key)
         action = policy_fn(k_act, obs)
         state, st = jax.vmap(env.step)(jax.random.split(k_env, num_episodes), state, action)
-        ret = ret + alive * st.reward
-        alive = alive * (1.0 - jnp.maximum(st.terminated, st.truncated).astype(jnp.float32))
+        ret, alive = first_episode_return(ret, alive, st)
         return (st.obs, state, ret, alive), None
 
     init = (obs, state, jnp.zeros(num_episodes), jnp.ones(num_episodes))

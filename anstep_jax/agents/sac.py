@@ -51,6 +51,7 @@ from anstep_jax.agents.common import (
     validate_replay,
 )
 from anstep_jax.agents.dqn import evaluate_discrete as evaluate
+from anstep_jax.agents.dqn import first_episode_return
 from anstep_jax.config import ConfigError, RunConfig, _f
 
 LOG_2 = math.log(2.0)
@@ -405,7 +406,7 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             env_steps=jnp.int32(0),
             episode_return=jnp.zeros(num_envs),
         )
-        if lockstep:
+        if lockstep:  # a placeholder of the right structure: every chunk starts a fresh one
             state = state.replace(lockstep=start_lockstep(key, params, state.obs_norm, 0))
         return strong_types(state)
 
@@ -490,14 +491,13 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
                 [to_env_action(action), deterministic_action(ev.actor, ev.obs_norm, ev.obs)])
             both, both_st = jax.vmap(env.step)(jax.random.split(k_env, num_envs + num_eval), both,
                                                both_action)
-            env_state, eval_env_state = (jax.tree.map(lambda x: x[:num_envs], both),
-                                         jax.tree.map(lambda x: x[num_envs:], both))
-            st, est = (jax.tree.map(lambda x: x[:num_envs], both_st),
-                       jax.tree.map(lambda x: x[num_envs:], both_st))
-            eval_ended = jnp.maximum(est.terminated, est.truncated).astype(jnp.float32)
-            ev = ev.replace(env_state=eval_env_state, obs=est.obs,
-                            episode_return=ev.episode_return + ev.alive * est.reward,
-                            alive=ev.alive * (1.0 - eval_ended))
+            def split(tree):  # (training rows, evaluation rows)
+                return (jax.tree.map(lambda x: x[:num_envs], tree),
+                        jax.tree.map(lambda x: x[num_envs:], tree))
+
+            (env_state, eval_env_state), (st, est) = split(both), split(both_st)
+            ret, alive = first_episode_return(ev.episode_return, ev.alive, est)
+            ev = ev.replace(env_state=eval_env_state, obs=est.obs, episode_return=ret, alive=alive)
         else:
             env_state, st = jax.vmap(env.step)(jax.random.split(k_env, num_envs), state.env_state,
                                                to_env_action(action))
