@@ -299,7 +299,7 @@ def main(argv=None):
     p.add_argument("--env", default=None)
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--out", default="")
-    p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,ours_more,floor,seeds,updates")
+    p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,adaptive,ours_more,floor,seeds,updates")
     p.add_argument("--order", default="floor,ours,brax,ours_more,seeds,updates",
                    help="comma list: the order the parts run in (cheap, most informative first)")
     p.add_argument("--seed-steps", type=int, default=None, help="steps of the 1-vs-8-seed comparison")
@@ -361,6 +361,9 @@ def main(argv=None):
             add(run_ours(a, f"ours n=1, resets pooled every {a.reset_every} steps" + tag,
                          target="nstep", n=1, reset_every=a.reset_every, **lock))
 
+    def part_adaptive():  # the adaptive row of ours_more alone
+        add(run_ours(a, "ours adaptive (n_max 32)" + tag, target="adaptive", **lock))
+
     def part_floor():
         add(run_floor(a))
 
@@ -374,7 +377,8 @@ def main(argv=None):
     def part_updates():
         add(run_update_costs(a))
 
-    parts = dict(brax=part_brax, ours=part_ours, ours_more=part_ours_more, floor=part_floor,
+    parts = dict(brax=part_brax, ours=part_ours, adaptive=part_adaptive, ours_more=part_ours_more,
+                 floor=part_floor,
                  seeds=part_seeds, updates=part_updates)
     order = [x for x in a.order.split(",") if x]
     unknown = sorted((skip | set(order)) - set(parts))
