@@ -2,7 +2,8 @@
 
 Configuration (PureJaxRL's DQN): 10 envs, buffer 10k, batch 128, one update per 10 env steps,
 target copy every 500 env steps, lr 2.5e-4, an MLP on flattened observations.  Rows:
-n = 1, n = 3, adaptive (n_max 8), Retrace (trace 8), each for 1 and 16 vmapped seeds, on
+n = 1, n = 3, adaptive (n_max 8), Retrace (trace 8), and ``reference`` (PureJaxRL's DQN algorithm,
+``benchmarks/reference_dqn.py``, in the same process), each for 1 and 16 vmapped seeds, on
 CartPole-v1 (500k steps) and Breakout-MinAtar (1M steps).  Compile time is measured apart
 (``lower().compile()``); run time is the compiled program on fresh keys.
 
@@ -43,8 +44,32 @@ def time_config(config: dqn.DQNConfig, seeds: int, window: int | None = None) ->
     return dict(env=config.env, target=config.target, n=config.n, n_max=config.n_max,
                 seeds=seeds, env_steps=steps, compile_s=round(compile_s, 2), run_s=round(run_s, 2),
                 sps_per_seed=round(steps / run_s, 1), sps_total=round(steps * seeds / run_s, 1),
-                updates_per_s=round(updates / run_s, 1),
+                updates=updates, updates_per_s=round(updates / run_s, 1),
                 final_eval_mean=float(final.mean()), final_eval_min=float(final.min()))
+
+
+def time_reference(env: str, steps: int, seeds: int, learning_starts: int) -> dict:
+    """The same timing for ``reference_dqn`` (the baseline, side by side in this process)."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import reference_dqn
+
+    train = reference_dqn.make_train(env, steps, learning_starts=learning_starts)
+    keys = jax.random.split(jax.random.PRNGKey(1), seeds)
+    fn = jax.jit(jax.vmap(train))
+    t = time.perf_counter()
+    compiled = fn.lower(keys).compile()
+    compile_s = time.perf_counter() - t
+    t = time.perf_counter()
+    metrics = jax.block_until_ready(compiled(keys))
+    run_s = time.perf_counter() - t
+    ret = np.asarray(metrics["train_return"])
+    updates = int(np.asarray(metrics["updates"])[0])
+    return dict(env=env, target="reference (PureJaxRL's DQN)", n=1, n_max=1, seeds=seeds,
+                env_steps=steps, compile_s=round(compile_s, 2), run_s=round(run_s, 2),
+                sps_per_seed=round(steps / run_s, 1), sps_total=round(steps * seeds / run_s, 1),
+                updates=updates, updates_per_s=round(updates / run_s, 1),
+                final_eval_mean=float(ret.mean()), final_eval_min=float(ret.min()))
 
 
 def main(argv=None):
@@ -53,10 +78,10 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="small sizes for a CPU check")
     ap.add_argument("--envs", default="CartPole-v1,Breakout-MinAtar")
     ap.add_argument("--seeds", default="1,16")
-    ap.add_argument("--targets", default="n1,n3,adaptive,retrace")
+    ap.add_argument("--targets", default="reference,n1,n3,adaptive,retrace",
+                    help="comma list of reference, n1, n1-plain, n3, adaptive, retrace")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     steps_for = {"CartPole-v1": 500_000, "Breakout-MinAtar": 1_000_000}
     base = dict(num_envs=10, buffer_size=10_000, batch_size=128, updates_per_iter=1,
                 target_update_every=500, lr=2.5e-4, learning_starts=10_000, network="mlp",
@@ -66,6 +91,10 @@ def main(argv=None):
     targets = {"n1": dict(target="nstep", n=1), "n1-plain": dict(target="nstep", n=1, double=False),
                "n3": dict(target="nstep", n=3),
                "adaptive": dict(target="adaptive", n_max=8), "retrace": dict(target="retrace", trace_length=8)}
+    unknown = sorted(set(args.targets.split(",")) - set(targets) - {"reference"})
+    if unknown:
+        ap.error(f"unknown target(s) {unknown}; choose from reference, {', '.join(targets)}")
+    out.mkdir(parents=True, exist_ok=True)
     rows = []
     for env in args.envs.split(","):
         steps = 40_000 if args.quick else steps_for.get(env, 1_000_000)
@@ -73,6 +102,12 @@ def main(argv=None):
             if args.quick:
                 seeds = min(seeds, 4)
             for name in args.targets.split(","):
+                if name == "reference":
+                    ls = 2_000 if args.quick else base["learning_starts"]
+                    row = dict(label=name, **time_reference(env, steps, seeds, ls))
+                    rows.append(row)
+                    print(json.dumps(row), flush=True)
+                    continue
                 cfg = dqn.DQNConfig(env=env, steps=steps, eval_every=steps // 5,
                                     **{**base, **targets[name]})
                 if args.quick:
@@ -83,14 +118,19 @@ def main(argv=None):
     (out / "bench_dqn.json").write_text(json.dumps(dict(device=jax.devices()[0].device_kind,
                                                         backend=jax.default_backend(), rows=rows), indent=1))
     print(f"\ndevice: {jax.devices()[0].device_kind}")
-    print("| env | target | seeds | steps | run s | compile s | env steps/s per seed | updates/s | vs n=1 same seeds | final eval |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("final eval: our rows' last greedy evaluation; the reference's mean training return over "
+          "its last 10% of steps (epsilon-greedy)")
+    print("| env | target | seeds | steps | run s | compile s | env steps/s per seed | updates/s | vs n=1 same seeds | vs reference same seeds | final eval |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    def ratio(r, label):
+        base_row = next((x for x in rows if x["env"] == r["env"] and x["seeds"] == r["seeds"]
+                         and x["label"] == label), None)
+        return f"{r['run_s'] / base_row['run_s']:.2f}x" if base_row else "-"
+
     for r in rows:
-        ref = next(x for x in rows if x["env"] == r["env"] and x["seeds"] == r["seeds"] and x["label"] == "n1") \
-            if any(x["label"] == "n1" for x in rows) else r
         print(f"| {r['env']} | {r['label']} | {r['seeds']} | {r['env_steps']} | {r['run_s']} | {r['compile_s']} | "
-              f"{r['sps_per_seed']:,.0f} | {r['updates_per_s']:,.0f} | {r['run_s'] / ref['run_s']:.2f}x | "
-              f"{r['final_eval_mean']:.1f} |")
+              f"{r['sps_per_seed']:,.0f} | {r['updates_per_s']:,.0f} | {ratio(r, 'n1')} | "
+              f"{ratio(r, 'reference')} | {r['final_eval_mean']:.1f} |")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ T0=$(date +%s); END=$((T0 + ${BUDGET:-560}))
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/device.txt"; date -u >> "$OUT/device.txt"
 [ "${T_TARGETS:-75}" -gt 0 ] && timeout ${T_TARGETS:-75} python benchmarks/bench_targets.py --out "$OUT/targets" --repeats 5 --sections target,add,retrace > "$OUT/targets.log" 2>&1; echo "targets rc=$? at $(( $(date +%s) - T0 )) s"
 [ "${T_TARGETS_SCAN:-60}" -gt 0 ] && timeout ${T_TARGETS_SCAN:-60} python benchmarks/bench_targets.py --out "$OUT/targets_scan" --in-scan 50 --inner 1 --warmup 1 --repeats 5 --sections target > "$OUT/targets_scan.log" 2>&1; echo "targets in-scan rc=$? at $(( $(date +%s) - T0 )) s"
-[ "${T_DQN:-150}" -gt 0 ] && timeout ${T_DQN:-150} python benchmarks/bench_dqn.py --out "$OUT/dqn" --envs ${DQN_ENVS:-CartPole-v1,Breakout-MinAtar} --targets ${DQN_TARGETS:-n1,n1-plain,adaptive,retrace} > "$OUT/dqn.log" 2>&1; echo "dqn rc=$? at $(( $(date +%s) - T0 )) s"
+[ "${T_DQN:-150}" -gt 0 ] && timeout ${T_DQN:-150} python benchmarks/bench_dqn.py --out "$OUT/dqn" --envs ${DQN_ENVS:-CartPole-v1,Breakout-MinAtar} --targets ${DQN_TARGETS:-reference,n1,n1-plain,adaptive,retrace} > "$OUT/dqn.log" 2>&1; echo "dqn rc=$? at $(( $(date +%s) - T0 )) s"
 LEFT=$((END - $(date +%s) - 15)); echo "phase 2: $LEFT s"
 cell() {  # name config extra-args...
   n=$1; c=$2; shift 2

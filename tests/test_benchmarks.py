@@ -1,0 +1,39 @@
+"""The DQN benchmark runs end to end on its quick setting, with its side-by-side baseline."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_bench_dqn_quick_with_reference(tmp_path):
+    load("bench_dqn").main(["--out", str(tmp_path), "--quick", "--envs", "CartPole-v1",
+                            "--seeds", "1", "--targets", "reference,n1-plain"])
+    rows = json.loads((tmp_path / "bench_dqn.json").read_text())["rows"]
+    by = {r["label"]: r for r in rows}
+    assert set(by) == {"reference", "n1-plain"}
+    for r in rows:
+        assert r["env_steps"] == 40_000 and r["run_s"] > 0
+    # the same schedule: one update per vector step of 10 envs after 2,000 warm-up steps
+    assert by["reference"]["updates"] == by["n1-plain"]["updates"] == (40_000 - 2_000) // 10
+    # the baseline learns (a uniformly random CartPole policy returns about 22)
+    assert by["reference"]["final_eval_mean"] > 50
+
+
+def test_bench_dqn_rejects_unknown_target(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        load("bench_dqn").main(["--out", str(tmp_path / "never"), "--quick", "--targets", "n1,bogus"])
+    assert "bogus" in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()
