@@ -14,7 +14,6 @@ except ImportError:  # run from inside tests/
     from scripts import load_script
 
 
-
 def load(name):
     return load_script("experiments", name)
 
