@@ -158,6 +158,45 @@ def run_search(config, *, agent: str = "tabular", n_trials: int = 20, trials_per
             rows.append(row)
             log(f"trial {t.number}: n_max={n_max} d={d:.4g} objective={value:.2f}")
         done += k
-    best = study.best_trial
-    return dict(best_params=best.params, best_value=best.value, trials=rows,
-                total_trials=len(study.trials), storage=storage, study_name=study_name)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    best = study.best_trial if complete else None
+    study_rows = [dict(trial=t.number, n_max=t.params["n_max"], d=t.params["d"], objective=t.value)
+                  for t in complete]
+    return dict(best_params=best.params if best else {}, best_value=best.value if best else math.nan,
+                trials=rows, study_trials=study_rows, total_trials=len(study.trials),
+                storage=storage, study_name=study_name)
+
+
+def compare_with_fixed(config, *, agent: str, space: SearchSpace, seeds: int, n_max: int,
+                       d: float, fixed_ns, final_weight: float = 0.5,
+                       base_seed: int = 1_000_003) -> list[dict]:
+    """A held-out check of a study's best ``(n_max, d)``: the adaptive target against fixed n on
+    the *same fresh seeds* (none used by the study's trials), all in one compiled call.
+
+    A fixed n is the adaptive target with ``n_max = n`` and ``d = inf`` (paper Eq. 7 then gives
+    n for every age), so every row is data for the same program.  The best trial's own objective
+    is optimistic (the maximum over noisy trials); this one is not.  Returns one row per variant
+    with the objective, final return and AUC (means over seeds), the objective's standard error
+    over seeds, and the fraction of seeds on which the adaptive row's objective is higher.
+    """
+    fixed_ns = [int(n) for n in fixed_ns]
+    bad = [n for n in fixed_ns if not space.n_max_low <= n <= space.n_max_high]
+    if bad:
+        raise ValueError(f"fixed n {bad} outside the search space's n_max range "
+                         f"[{space.n_max_low}, {space.n_max_high}] (the compiled window)")
+    _, make_trainer = make_agent(agent)
+    _, run = make_batch_runner(config, make_trainer, space, seeds)
+    names = [f"adaptive n_max={n_max} d={d:.4g}"] + [f"n={n}" for n in fixed_ns]
+    variants = TargetParams(
+        n_max=jnp.asarray([n_max] + fixed_ns, jnp.int32),
+        decay=jnp.asarray([decay_to_updates(config, d)] + [math.inf] * len(fixed_ns), jnp.float32))
+    returns = run(variants, base_seed + config.seed)  # [variants, seeds, evaluations]
+    per_seed = np.asarray([[objective_value(r[s:s + 1], final_weight) for s in range(r.shape[0])]
+                           for r in returns])
+    rows = []
+    for name, r, obj in zip(names, returns, per_seed, strict=True):
+        rows.append(dict(variant=name, objective=float(obj.mean()),
+                         objective_se=float(obj.std(ddof=1) / np.sqrt(len(obj))) if len(obj) > 1 else math.nan,
+                         final_return=float(np.mean(r[:, -1])), auc=float(np.mean(r)),
+                         adaptive_wins=float(np.mean(per_seed[0] > obj)), seeds=len(obj)))
+    return rows

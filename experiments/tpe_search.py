@@ -7,13 +7,16 @@ several processes can work on the same study.
     python experiments/tpe_search.py --quick --out runs/tpe     # tabular Pendulum, ~1 min on CPU
     python experiments/tpe_search.py --out runs/tpe             # full (GPU)
 
-Writes tpe_search.csv (one row per trial of this call), tpe_search.png (objective per trial and
-the sampled (n_max, d)) and tpe_summary.json.
+Writes tpe_search.csv (one row per trial; a resumed study appends), tpe_search.png (objective per
+trial and the sampled (n_max, d) of the whole study, and the held-out comparison),
+tpe_compare.csv (the study's best (n_max, d) against fixed n on fresh seeds, ``--compare-fixed``)
+and tpe_summary.json.  ``--trials 0`` only reruns the comparison on an existing study.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import time
 from pathlib import Path
@@ -32,11 +35,20 @@ def main(argv=None):
     p.add_argument("--storage", default=None, help="optuna storage file (default OUT/study.log)")
     p.add_argument("--study-name", default="anstep-tpe")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--compare-fixed", default=None,
+                   help="comma list of fixed n to compare the study's best (n_max, d) with on fresh "
+                        "seeds after the trials (default 1,4 quick, 1,4,16,32 full; 'none' skips)")
     args = p.parse_args(argv)
+    if args.trials is not None and args.trials < 0:
+        p.error(f"--trials must be >= 0, got {args.trials}")
+    compare = args.compare_fixed or ("1,4" if args.quick else "1,4,16,32")
+    try:
+        fixed_ns = [] if compare == "none" else [int(x) for x in compare.split(",") if x]
+    except ValueError:
+        p.error(f"--compare-fixed takes a comma list of integers or 'none', got {compare!r}")
     from anstep_jax import tune
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     config_cls, _ = tune.make_agent(args.agent)
     if args.agent != "tabular":
@@ -49,22 +61,42 @@ def main(argv=None):
     else:
         config = config_cls(steps=200_000, eval_every=10_000, buffer_size=40_000, seed=args.seed)
         space = tune.SearchSpace(n_max_low=1, n_max_high=64, d_low=0.01, d_high=4.0)
-    trials = args.trials or (8 if args.quick else 64)
+    if any(not space.n_max_low <= n <= space.n_max_high for n in fixed_ns):
+        p.error(f"--compare-fixed values must lie in [{space.n_max_low}, {space.n_max_high}]")
+    trials = args.trials if args.trials is not None else (8 if args.quick else 64)
     per_batch = args.trials_per_batch or (4 if args.quick else 8)
     seeds = args.seeds or (2 if args.quick else 8)
+    out.mkdir(parents=True, exist_ok=True)
     result = tune.run_search(config, agent=args.agent, n_trials=trials, trials_per_batch=per_batch,
                              seeds=seeds, space=space, final_weight=args.final_weight,
                              storage=args.storage or str(out / "study.log"),
                              study_name=args.study_name, sampler_seed=args.seed)
+    held_out = []
+    if fixed_ns and result["best_params"]:
+        best = result["best_params"]
+        held_out = tune.compare_with_fixed(config, agent=args.agent, space=space, seeds=seeds,
+                                           n_max=best["n_max"], d=best["d"], fixed_ns=fixed_ns,
+                                           final_weight=args.final_weight)
+        for r in held_out:
+            print(f"held out: {r['variant']}: objective {r['objective']:.2f} +- {r['objective_se']:.2f}"
+                  f" (final {r['final_return']:.1f}, auc {r['auc']:.1f})")
     from anstep_jax.analysis.pipeline import write_csv
 
-    write_csv(out / "tpe_search.csv", result["trials"])
+    if result["trials"]:  # appended: a resumed study keeps the rows of earlier calls
+        earlier = []
+        if (out / "tpe_search.csv").exists():
+            with open(out / "tpe_search.csv", newline="") as f:
+                earlier = [r for r in csv.DictReader(f) if int(r["trial"]) not in
+                           {t["trial"] for t in result["trials"]}]
+        write_csv(out / "tpe_search.csv", earlier + result["trials"])
+    if held_out:
+        write_csv(out / "tpe_compare.csv", held_out)
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = result["trials"]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    rows = result["study_trials"]  # every completed trial of the study, earlier calls' too
+    fig, axes = plt.subplots(1, 3 if held_out else 2, figsize=(15 if held_out else 10, 3.6))
     axes[0].plot([r["trial"] for r in rows], [r["objective"] for r in rows], "o-")
     axes[0].set_xlabel("trial")
     axes[0].set_ylabel(f"objective (w={args.final_weight})")
@@ -74,13 +106,20 @@ def main(argv=None):
     axes[1].set_xlabel("n_max")
     axes[1].set_ylabel(f"d ({config.decay_unit})")
     fig.colorbar(sc, ax=axes[1], label="objective")
+    if held_out:
+        axes[2].bar(range(len(held_out)), [r["objective"] for r in held_out],
+                    yerr=[r["objective_se"] for r in held_out], color=["C1"] + ["C0"] * (len(held_out) - 1))
+        axes[2].set_xticks(range(len(held_out)), [r["variant"].replace(" d=", "\nd=") for r in held_out],
+                           fontsize=7)
+        axes[2].set_ylabel("objective, fresh seeds (+- SE)")
     fig.tight_layout()
     fig.savefig(out / "tpe_search.png", dpi=110)
     plt.close(fig)
     summary = dict(agent=args.agent, quick=args.quick, trials_this_call=len(rows),
                    total_trials=result["total_trials"], best_params=result["best_params"],
                    best_value=result["best_value"], final_weight=args.final_weight,
-                   decay_unit=config.decay_unit, storage=result["storage"], wall_s=time.time() - t0)
+                   decay_unit=config.decay_unit, storage=result["storage"], held_out=held_out,
+                   wall_s=time.time() - t0)
     (out / "tpe_summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
     return summary

@@ -79,3 +79,16 @@ def test_quick(name, agent, tmp_path):
         # Resuming the same storage adds to the study instead of starting over.
         again = mod.main(argv)
         assert again["total_trials"] >= summary["total_trials"] + 2
+        assert len(read(tmp_path / "tpe_search.csv")) == again["total_trials"]  # appended
+        held = read(tmp_path / "tpe_compare.csv")  # the best (n_max, d) against n = 1 and 4
+        assert [r["variant"] for r in held][1:] == ["n=1", "n=4"]
+        assert held[0]["variant"].startswith("adaptive n_max=")
+        finite(held, ["objective", "final_return", "auc", "adaptive_wins"])
+
+
+def test_tpe_bad_compare_fixed_writes_nothing(tmp_path):
+    mod = load("tpe_search")
+    for bad in ("1,x", "0,4", "99"):
+        with pytest.raises(SystemExit):
+            mod.main(["--quick", "--out", str(tmp_path / "never"), "--compare-fixed", bad])
+    assert not (tmp_path / "never").exists()
