@@ -79,6 +79,11 @@ class RunConfig:
         """Raise :class:`ConfigError` with one clear line for impossible values."""
         if self.target not in TARGETS:
             raise ConfigError(f"--target must be one of {', '.join(TARGETS)}, got {self.target!r}")
+        for f in dataclasses.fields(self):  # every field declared with choices (--network, ...)
+            choices = f.metadata.get("choices")
+            if choices and getattr(self, f.name) not in choices:
+                raise ConfigError(f"--{f.name.replace('_', '-')} must be one of "
+                                  f"{', '.join(map(str, choices))}, got {getattr(self, f.name)!r}")
         if self.n < 1:
             raise ConfigError(f"--n must be >= 1, got {self.n}")
         if self.n_max < 1:

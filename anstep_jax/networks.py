@@ -35,32 +35,61 @@ class QNetworkFlatMLP(nn.Module):
         return MLP(hidden=self.hidden, out=self.num_actions)(x)
 
 
+class Conv3x3Matmul(nn.Module):
+    """A 3x3, stride-1, VALID convolution computed as one matmul of the image's 3x3 patches with
+    the kernel.  Same parameters (``kernel`` [3, 3, C, F], ``bias`` [F]), initialisation and
+    outputs as ``nn.Conv(F, (3, 3), padding="VALID")``; under ``vmap`` over parameters (seeds,
+    variants) it becomes a batched matmul, where ``lax.conv`` becomes a grouped convolution."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x):
+        c = x.shape[-1]
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (3, 3, c, self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        h, w = x.shape[-3] - 2, x.shape[-2] - 2
+        patches = jnp.concatenate([x[..., i:i + h, j:j + w, :] for i in range(3) for j in range(3)],
+                                  axis=-1)  # [..., h, w, 9C] in (row, column, channel) order
+        return patches @ kernel.reshape(9 * c, self.features) + bias
+
+
 class QNetworkMinAtar(nn.Module):
-    """MinAtar Q network of Young & Tian (2019): one 3x3 conv with 16 filters, then 128 units."""
+    """MinAtar Q network of Young & Tian (2019): one 3x3 conv with 16 filters, then 128 units.
+    ``conv_impl``: ``xla`` (``lax.conv``) or ``matmul`` (:class:`Conv3x3Matmul`; same parameters
+    and outputs)."""
 
     num_actions: int
     filters: int = 16
     hidden: int = 128
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, obs):
         x = obs.astype(jnp.float32)
         lead = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:])
-        x = nn.relu(nn.Conv(self.filters, (3, 3), strides=1, padding="VALID")(x))
+        if self.conv_impl == "matmul":
+            conv = Conv3x3Matmul(self.filters, name="Conv_0")
+        elif self.conv_impl == "xla":
+            conv = nn.Conv(self.filters, (3, 3), strides=1, padding="VALID", name="Conv_0")
+        else:
+            raise ValueError(f"conv_impl must be 'xla' or 'matmul', got {self.conv_impl!r}")
+        x = nn.relu(conv(x))
         x = x.reshape(x.shape[0], -1)
         x = nn.relu(nn.Dense(self.hidden)(x))
         x = nn.Dense(self.num_actions)(x)
         return x.reshape(lead + (self.num_actions,))
 
 
-def make_q_network(env, kind: str = "auto") -> nn.Module:
+def make_q_network(env, kind: str = "auto", conv_impl: str = "xla") -> nn.Module:
     """The Q network for an env adapter: ``conv`` (MinAtar planes), ``mlp`` (flattened obs), or
-    ``auto`` (conv for image-shaped observations, MLP otherwise)."""
+    ``auto`` (conv for image-shaped observations, MLP otherwise); ``conv_impl`` as in
+    :class:`QNetworkMinAtar`."""
     if kind == "conv" or (kind == "auto" and len(env.obs_shape) == 3):
         if len(env.obs_shape) != 3:
             raise ValueError(f"a conv Q network needs [H, W, C] observations, got {env.obs_shape}")
-        return QNetworkMinAtar(num_actions=env.num_actions)
+        return QNetworkMinAtar(num_actions=env.num_actions, conv_impl=conv_impl)
     return QNetworkFlatMLP(num_actions=env.num_actions, obs_ndim=len(env.obs_shape))
 
 

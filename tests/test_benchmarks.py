@@ -35,3 +35,11 @@ def test_bench_dqn_rejects_unknown_target(tmp_path, capsys):
         load("bench_dqn").main(["--out", str(tmp_path / "never"), "--quick", "--targets", "n1,bogus"])
     assert "bogus" in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
+
+
+def test_bench_conv_runs_both_implementations(tmp_path):
+    load("bench_conv").main(["--rows", "2", "--batch", "8", "--inner", "2", "--rounds", "1",
+                             "--out", str(tmp_path)])
+    rows = json.loads((tmp_path / "bench_conv.json").read_text())["rows"]
+    assert [r["rows"] for r in rows] == [2]
+    assert all(r["xla_us_per_step"] > 0 and r["matmul_us_per_step"] > 0 for r in rows)

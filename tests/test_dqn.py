@@ -90,3 +90,31 @@ def test_cartpole_learns_tiny(tmp_path):
         assert np.mean(best) >= 100.0, (label, best)
     assert summary["status"] == "complete"
     assert jnp.isfinite(jnp.asarray(summary["final_return"])).all()
+
+
+@pytest.mark.parametrize("channels", [1, 4, 10])
+def test_matmul_conv_equals_lax_conv(channels):
+    """The MinAtar net's two conv implementations: same parameter tree and initial values from
+    the same key, and the same Q values (and gradients) on random boards, also under vmap over
+    parameters (how seeds are batched)."""
+    from anstep_jax.networks import QNetworkMinAtar
+
+    nets = {impl: QNetworkMinAtar(num_actions=5, conv_impl=impl) for impl in ("xla", "matmul")}
+    obs = jax.random.bernoulli(jax.random.PRNGKey(0), 0.3, (7, 10, 10, channels)).astype(jnp.float32)
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    params = {k: jax.vmap(lambda key, n=n: n.init(key, obs[:1]))(keys) for k, n in nets.items()}
+    assert jax.tree.structure(params["xla"]) == jax.tree.structure(params["matmul"])
+    for a, b in zip(jax.tree.leaves(params["xla"]), jax.tree.leaves(params["matmul"]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    p = params["xla"]
+    q = {k: jax.vmap(n.apply, in_axes=(0, None))(p, obs) for k, n in nets.items()}
+    np.testing.assert_allclose(q["matmul"], q["xla"], rtol=1e-5, atol=1e-5)
+    grads = {k: jax.grad(lambda p, n=n: jnp.sum(jax.vmap(n.apply, in_axes=(0, None))(p, obs) ** 2))(p)
+             for k, n in nets.items()}
+    for a, b in zip(jax.tree.leaves(grads["xla"]), jax.tree.leaves(grads["matmul"]), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_unknown_conv_impl_is_rejected_before_compiling():
+    with pytest.raises(ConfigError, match="--conv-impl must be one of xla, matmul"):
+        dqn.DQNConfig(env="Breakout-MinAtar", conv_impl="cudnn").validate()

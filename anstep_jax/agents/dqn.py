@@ -59,6 +59,9 @@ class DQNConfig(RunConfig):
     target_epsilon: float = _f(0.0, "epsilon of Retrace's target policy pi (greedy when 0)")
     network: str = _f("auto", "Q network: auto (conv for MinAtar, MLP otherwise), mlp (on flattened "
                       "observations), conv", choices=("auto", "mlp", "conv"))
+    conv_impl: str = _f("xla", "how the conv network's 3x3 conv runs: xla (lax.conv) or matmul (its "
+                        "patches times the kernel, a batched matmul under vmap over seeds; same "
+                        "parameters and outputs)", choices=("xla", "matmul"))
     double: bool = _f(True, "double DQN bootstrap (online argmax, target value)")
     huber: bool = _f(False, "Huber loss instead of squared error (Huber diverged on CartPole here: docs/dqn.md)")
     max_grad_norm: float = _f(10.0, "global gradient-norm clip (0: off)")
@@ -133,7 +136,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
     variants with different n share one program (the largest n sets it)."""
     config.validate()
     env = envs_lib.make_env(config.env)
-    q_net = networks.make_q_network(env, config.network)
+    q_net = networks.make_q_network(env, config.network, config.conv_impl)
     window = int(window or config.window)
     num_envs, num_actions = config.num_envs, env.num_actions
     per_lane = config.buffer_size // num_envs
