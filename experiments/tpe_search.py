@@ -120,6 +120,16 @@ def main(argv=None):
                    best_value=result["best_value"], final_weight=args.final_weight,
                    decay_unit=config.decay_unit, storage=result["storage"], held_out=held_out,
                    wall_s=time.time() - t0)
+    calls = []  # one entry per call on this study, earlier calls kept
+    if (out / "tpe_summary.json").exists():
+        try:
+            prev = json.loads((out / "tpe_summary.json").read_text())
+            calls = prev.get("calls") or [{k: prev.get(k) for k in ("trials_this_call", "wall_s")}]
+        except (ValueError, AttributeError):
+            calls = []
+    summary["calls"] = calls + [dict(trials_this_call=len(result["trials"]),
+                                     held_out=len(held_out), wall_s=summary["wall_s"],
+                                     date=time.strftime("%Y-%m-%d %H:%M"))]
     (out / "tpe_summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
     return summary

@@ -78,6 +78,7 @@ def test_quick(name, agent, tmp_path):
         assert summary["total_trials"] >= 2
         # Resuming the same storage adds to the study instead of starting over.
         again = mod.main(argv)
+        assert [c["trials_this_call"] for c in again["calls"]] == [2, 2]  # earlier calls kept
         assert again["total_trials"] >= summary["total_trials"] + 2
         assert len(read(tmp_path / "tpe_search.csv")) == again["total_trials"]  # appended
         held = read(tmp_path / "tpe_compare.csv")  # the best (n_max, d) against n = 1 and 4
