@@ -77,9 +77,7 @@ class RunConfig:
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` with one clear line for impossible values."""
-        if self.target not in TARGETS:
-            raise ConfigError(f"--target must be one of {', '.join(TARGETS)}, got {self.target!r}")
-        for f in dataclasses.fields(self):  # every field declared with choices (--network, ...)
+        for f in dataclasses.fields(self):  # every field declared with choices (--target, ...)
             choices = f.metadata.get("choices")
             if choices and getattr(self, f.name) not in choices:
                 raise ConfigError(f"--{f.name.replace('_', '-')} must be one of "
@@ -90,8 +88,6 @@ class RunConfig:
             raise ConfigError(f"--n-max must be >= 1, got {self.n_max}")
         if not self.decay > 0:
             raise ConfigError(f"--decay must be > 0, got {self.decay}")
-        if self.decay_unit not in ("updates", "buffer"):
-            raise ConfigError(f"--decay-unit must be 'updates' or 'buffer', got {self.decay_unit!r}")
         if self.trace_length < 1:
             raise ConfigError(f"--trace-length must be >= 1, got {self.trace_length}")
         if not 0.0 <= self.retrace_lambda <= 1.0:

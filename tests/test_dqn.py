@@ -28,6 +28,8 @@ from anstep_jax.config import ConfigError
         (dict(buffer_size=40, num_envs=10, n_max=8), "fewer than one window"),
         (dict(batch_size=20_000), "exceeds --buffer-size"),
         (dict(target="bogus"), "--target must be one of"),
+        (dict(network="resnet"), "--network must be one of auto, mlp, conv, got 'resnet'"),
+        (dict(decay_unit="seconds"), "--decay-unit must be one of updates, buffer"),
     ],
 )
 def test_bad_config_is_one_clear_line_before_compiling(kw, message):
