@@ -26,26 +26,36 @@ import numpy as np
 from anstep_jax.agents import dqn
 
 
+def run_timed(train, *args):
+    """Compile ``jit(vmap(train))`` for ``args`` (timed apart), then run it once: ``(metrics,
+    compile_s, run_s)``."""
+    t = time.perf_counter()
+    compiled = jax.jit(jax.vmap(train)).lower(*args).compile()
+    compile_s = time.perf_counter() - t
+    t = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    return out, compile_s, time.perf_counter() - t
+
+
+def timing_row(seeds, steps, updates, compile_s, run_s, final, **ids) -> dict:
+    """One benchmark row: throughput from the timings, the final returns' mean and min."""
+    final = np.asarray(final)
+    return dict(**ids, seeds=seeds, env_steps=steps, compile_s=round(compile_s, 2),
+                run_s=round(run_s, 2), sps_per_seed=round(steps / run_s, 1),
+                sps_total=round(steps * seeds / run_s, 1), updates=updates,
+                updates_per_s=round(updates / run_s, 1),
+                final_eval_mean=float(final.mean()), final_eval_min=float(final.min()))
+
+
 def time_config(config: dqn.DQNConfig, seeds: int, window: int | None = None) -> dict:
     trainer = dqn.make_trainer(config, window)
     keys = jax.random.split(jax.random.PRNGKey(1), seeds)
     variants = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,)), trainer.variant)
-    fn = jax.jit(jax.vmap(trainer.train))
-    t = time.perf_counter()
-    compiled = fn.lower(keys, variants).compile()
-    compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    _, metrics = compiled(keys, variants)
-    jax.block_until_ready(metrics)
-    run_s = time.perf_counter() - t
-    steps = trainer.num_chunks * trainer.steps_per_chunk
-    final = np.asarray(metrics["eval_return"])[:, -1]
-    updates = int(np.asarray(metrics["updates"])[0, -1])
-    return dict(env=config.env, target=config.target, n=config.n, n_max=config.n_max,
-                seeds=seeds, env_steps=steps, compile_s=round(compile_s, 2), run_s=round(run_s, 2),
-                sps_per_seed=round(steps / run_s, 1), sps_total=round(steps * seeds / run_s, 1),
-                updates=updates, updates_per_s=round(updates / run_s, 1),
-                final_eval_mean=float(final.mean()), final_eval_min=float(final.min()))
+    (_, metrics), compile_s, run_s = run_timed(trainer.train, keys, variants)
+    return timing_row(seeds, trainer.num_chunks * trainer.steps_per_chunk,
+                      int(np.asarray(metrics["updates"])[0, -1]), compile_s, run_s,
+                      np.asarray(metrics["eval_return"])[:, -1],
+                      env=config.env, target=config.target, n=config.n, n_max=config.n_max)
 
 
 def time_reference(env: str, steps: int, seeds: int, learning_starts: int) -> dict:
@@ -55,21 +65,10 @@ def time_reference(env: str, steps: int, seeds: int, learning_starts: int) -> di
     import reference_dqn
 
     train = reference_dqn.make_train(env, steps, learning_starts=learning_starts)
-    keys = jax.random.split(jax.random.PRNGKey(1), seeds)
-    fn = jax.jit(jax.vmap(train))
-    t = time.perf_counter()
-    compiled = fn.lower(keys).compile()
-    compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    metrics = jax.block_until_ready(compiled(keys))
-    run_s = time.perf_counter() - t
-    ret = np.asarray(metrics["train_return"])
-    updates = int(np.asarray(metrics["updates"])[0])
-    return dict(env=env, target="reference (PureJaxRL's DQN)", n=1, n_max=1, seeds=seeds,
-                env_steps=steps, compile_s=round(compile_s, 2), run_s=round(run_s, 2),
-                sps_per_seed=round(steps / run_s, 1), sps_total=round(steps * seeds / run_s, 1),
-                updates=updates, updates_per_s=round(updates / run_s, 1),
-                final_eval_mean=float(ret.mean()), final_eval_min=float(ret.min()))
+    metrics, compile_s, run_s = run_timed(train, jax.random.split(jax.random.PRNGKey(1), seeds))
+    return timing_row(seeds, steps, int(np.asarray(metrics["updates"])[0]), compile_s, run_s,
+                      metrics["train_return"], env=env, target="reference (PureJaxRL's DQN)",
+                      n=1, n_max=1)
 
 
 def main(argv=None):
