@@ -300,9 +300,12 @@ def main(argv=None):
     p.add_argument("--env", default=None)
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--out", default="")
-    p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,adaptive,ours_more,floor,seeds,updates")
+    p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,adaptive,ours_more,floor,seeds,updates,overlap")
     p.add_argument("--order", default="floor,ours,brax,ours_more,seeds,updates",
-                   help="comma list: the order the parts run in (cheap, most informative first)")
+                   help="comma list: the order the parts run in (cheap, most informative first); "
+                        "'overlap' (not in the default) runs ours n=1 with SACConfig.overlap_updates, "
+                        "whose updates use a second CUDA stream only under XLA_FLAGS="
+                        "--xla_gpu_experimental_stream_annotation=true")
     p.add_argument("--seed-steps", type=int, default=None, help="steps of the 1-vs-8-seed comparison")
     p.add_argument("--reset-every", type=int, default=16,
                    help="also run ours n=1 with SACConfig.reset_every=K (brax tasks; 0: skip the row)")
@@ -331,7 +334,8 @@ def main(argv=None):
     a.lr, a.gamma, a.decay, a.decay_unit, a.target_entropy_scale = 6e-4, 0.99, 0.25, "buffer", 0.5
     skip = set(filter(None, a.skip.split(",")))
     rows = []
-    print(f"devices: {jax.devices()}  env {a.env}  steps {a.steps}", flush=True)
+    print(f"devices: {jax.devices()}  env {a.env}  steps {a.steps}  "
+          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}", flush=True)
     def add(new):
         new = new if isinstance(new, list) else [new]
         rows.extend(new)
@@ -366,6 +370,10 @@ def main(argv=None):
     def part_adaptive():  # the adaptive row of ours_more alone
         add(run_ours(a, "ours adaptive (n_max 32)" + tag, target="adaptive", **lock))
 
+    def part_overlap():  # SACConfig.overlap_updates; a second stream needs XLA_FLAGS (see the help)
+        add(run_ours(a, "ours n=1, updates beside the env step" + tag, target="nstep", n=1,
+                     overlap_updates=True, **lock))
+
     def part_floor():
         add(run_floor(a))
 
@@ -392,7 +400,7 @@ def main(argv=None):
         add(run_update_costs(a))
 
     parts = dict(brax=part_brax, ours=part_ours, adaptive=part_adaptive, ours_more=part_ours_more,
-                 floor=part_floor,
+                 floor=part_floor, overlap=part_overlap,
                  seeds=part_seeds, updates=part_updates)
     order = [x for x in a.order.split(",") if x]
     unknown = sorted((skip | set(order)) - set(parts))

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from jax.experimental.compute_on import compute_on
 
 from anstep_jax import buffer as buffer_lib
 from anstep_jax import envs as envs_lib
@@ -58,6 +59,10 @@ LOG_2 = math.log(2.0)
 # The metrics of one update, in the order of ``update_from_noise``'s metric vector.
 UPDATE_METRICS = ("loss", "actor_loss", "q_mean", "alpha", "entropy", "target_mean", "n_effective",
                   "policy_age")
+# The state fields an update changes (the learner); everything else belongs to acting and replay.
+LEARNER_FIELDS = ("params", "target_critic", "actor_opt", "critic_opt", "alpha_opt", "update_count")
+# The CUDA stream of the overlapped updates (SACConfig.overlap_updates); 0 is XLA's default stream.
+UPDATE_STREAM = "gpu_stream:1"
 
 
 @dataclass(frozen=True)
@@ -95,6 +100,13 @@ class SACConfig(RunConfig):
     reset_every: int = _f(0, "brax tasks: 0 computes a fresh reset inside every env step (under "
                           "vmap, for every env); K > 0 draws each env's next initial state every K "
                           "steps instead (an episode shorter than K steps may reuse it)")
+    overlap_updates: bool = _f(False, "run each iteration's gradient updates beside its env step "
+                               "instead of after it: they sample the replay and the observation "
+                               "normaliser as they were before this iteration's transitions (one "
+                               "iteration older; acting is unchanged), so nothing orders the two "
+                               "and on a GPU they run on two CUDA streams (XLA_FLAGS="
+                               "--xla_gpu_experimental_stream_annotation=true), the updates "
+                               "overlapping a latency-bound simulator step")
     store_env_state: bool = _f(False, "also store the gymnax env state before each step and the "
                                "true state after it (before any auto-reset) in replay, for "
                                "anstep_jax.analysis (gymnax envs only; training is unchanged)")
@@ -536,9 +548,29 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
     zero_update_metrics = {k: jnp.float32(0) for k in UPDATE_METRICS}
 
     # ------------------------------------------------------------------------------ one iteration
+    def gated_learn(state: SACState, variant: TargetParams, learning, key):
+        return when_learning(learning, lambda s: learn(s, variant, key), state, zero_update_metrics)
+
+    @jax.jit
+    def learner_updates(learner: dict, buffer, obs_norm, variant: TargetParams, learning, key):
+        """:func:`learn` on the learner fields alone (``LEARNER_FIELDS``), given the replay and
+        the normaliser: its inputs and outputs leave out the environments and the replay, so it
+        can run as its own computation on another stream without copying the buffer."""
+        # Placeholders for the fields learn never reads (acting: envs, obs, returns).
+        s = SACState(**learner, buffer=buffer, obs_norm=obs_norm, env_state=None, obs=None,
+                     key=key, env_steps=None, episode_return=None)
+        s, m = gated_learn(s, variant, learning, key)
+        return {f: getattr(s, f) for f in LEARNER_FIELDS}, m
+
+    overlapped_updates = compute_on(UPDATE_STREAM)(learner_updates)
+
     def iteration(state: SACState, variant: TargetParams, it):
         key, k_act, k_env, k_upd = jax.random.split(state.key, 4)
         warmup = it < learning_start_iter
+        if config.overlap_updates:  # from the replay before this step: nothing waits on the env
+            learned, m_upd = overlapped_updates({f: getattr(state, f) for f in LEARNER_FIELDS},
+                                                state.buffer, state.obs_norm, variant, ~warmup,
+                                                k_upd)
 
         def random_act(_):
             a = jax.random.uniform(k_act, (num_envs, act_dim), minval=-1.0, maxval=1.0)
@@ -591,7 +623,10 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
         if lockstep:
             state = state.replace(lockstep=ev)
 
-        state, m = when_learning(~warmup, lambda s: learn(s, variant, k_upd), state, zero_update_metrics)
+        if config.overlap_updates:
+            state, m = state.replace(**learned), m_upd
+        else:
+            state, m = gated_learn(state, variant, ~warmup, k_upd)
         m = dict(m, learning=(~warmup).astype(jnp.float32),
                  episodes=jnp.sum(ended), episode_return_sum=jnp.sum(ended * ep_ret))
         return state, m
