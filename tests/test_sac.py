@@ -333,3 +333,47 @@ def test_learn_equals_scan_of_keyed_updates():
     s2, m2 = jax.jit(lambda s: learner.learn(s, tr.variant, key))(state)
     for a, b in zip(jax.tree.leaves((s1, m1)), jax.tree.leaves((s2, m2)), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)
+
+
+# ------------------------------------------------------------------------------- overlapped updates
+def test_overlapped_iteration_updates_from_the_replay_before_its_step():
+    """``overlap_updates``: acting, env step and replay are those of the ordinary iteration, and
+    the learner is what ``learn`` makes of the state before the step (its replay, its normaliser).
+    The updates are one computation (``compute_on``, a stream of their own on a GPU) whose
+    outputs are the learner fields and metrics only, never the replay."""
+    plain = sac.make_learner(tiny_config(updates_per_iter=2))
+    over = sac.make_learner(tiny_config(updates_per_iter=2, overlap_updates=True))
+    tr = plain.trainer
+    state = jax.jit(tr.init)(jax.random.PRNGKey(1), tr.variant)
+    state, _ = jax.jit(tr.run_chunk)(state, tr.variant, 0)  # some data and some learning
+    it = jnp.int32(tr.steps_per_chunk // 2)  # past learning_starts (0)
+    s_plain, _ = jax.jit(plain.iteration)(state, tr.variant, it)
+    s_over, m_over = jax.jit(over.iteration)(state, tr.variant, it)
+    k_upd = jax.random.split(state.key, 4)[3]
+    s_learn, m_learn = jax.jit(lambda s: plain.learn(s, tr.variant, k_upd))(state)
+
+    def close(a, b):
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-6)
+
+    acting = ("buffer", "env_state", "obs", "obs_norm", "env_steps", "episode_return", "key")
+    close([getattr(s_over, f) for f in acting], [getattr(s_plain, f) for f in acting])
+    close([getattr(s_over, f) for f in sac.LEARNER_FIELDS], [getattr(s_learn, f) for f in sac.LEARNER_FIELDS])
+    close([m_over[k] for k in sac.UPDATE_METRICS], [m_learn[k] for k in sac.UPDATE_METRICS])
+    # The ordinary iteration learns from the replay after its step: other parameters.
+    assert not all(np.allclose(np.asarray(x), np.asarray(y)) for x, y in
+                   zip(jax.tree.leaves(s_over.params), jax.tree.leaves(s_plain.params), strict=True))
+
+    def on_stream(learner):
+        eqns = jax.make_jaxpr(learner.iteration)(state, tr.variant, it).jaxpr.eqns
+        return [e for e in eqns if e.ctx.compute_type == sac.UPDATE_STREAM]
+
+    calls = on_stream(over)
+    learner_leaves = jax.tree.leaves({f: getattr(state, f) for f in sac.LEARNER_FIELDS})
+    assert len(calls) == 1 and len(calls[0].outvars) == len(learner_leaves) + len(sac.UPDATE_METRICS)
+    assert on_stream(plain) == []
+    # The annotation survives vmap over seeds and the chunk's scan, into the lowered program.
+    seeds = jax.vmap(lambda k: over.trainer.init(k, tr.variant))(jax.random.split(jax.random.PRNGKey(0), 2))
+    text = jax.jit(jax.vmap(over.trainer.run_chunk, in_axes=(0, None, None))).lower(
+        seeds, tr.variant, 0).as_text()
+    assert text.count('_xla_stream_annotation = "1"') >= 1
