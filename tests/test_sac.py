@@ -366,7 +366,8 @@ def test_overlapped_iteration_updates_from_the_replay_before_its_step():
 
     def on_stream(learner):
         eqns = jax.make_jaxpr(learner.iteration)(state, tr.variant, it).jaxpr.eqns
-        return [e for e in eqns if e.ctx.compute_type == sac.UPDATE_STREAM]
+        return [e for e in eqns if e.primitive.name == "compute_on"
+                and e.params["compute_type"] == sac.UPDATE_STREAM]
 
     calls = on_stream(over)
     learner_leaves = jax.tree.leaves({f: getattr(state, f) for f in sac.LEARNER_FIELDS})

@@ -28,6 +28,7 @@ the choices: soft returns, target critics, min of the twins).
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass
 
@@ -35,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
-from jax.experimental.compute_on import compute_on
+from jax.experimental import compute_on as _compute_on
 
 from anstep_jax import buffer as buffer_lib
 from anstep_jax import envs as envs_lib
@@ -63,6 +64,16 @@ UPDATE_METRICS = ("loss", "actor_loss", "q_mean", "alpha", "entropy", "target_me
 LEARNER_FIELDS = ("params", "target_critic", "actor_opt", "critic_opt", "alpha_opt", "update_count")
 # The CUDA stream of the overlapped updates (SACConfig.overlap_updates); 0 is XLA's default stream.
 UPDATE_STREAM = "gpu_stream:1"
+
+
+def on_stream(fn, stream: str = UPDATE_STREAM):
+    """``fn`` as one computation on the given GPU stream (``"gpu_stream:N"``): JAX's
+    ``compute_on`` function form (``compute_on2`` on jax 0.10, ``compute_on`` from 0.11), outputs
+    in device memory. Other backends run it as an ordinary call."""
+    param = inspect.signature(_compute_on.compute_on).parameters.get("compute_type")
+    keyword_form = param is not None and param.kind is inspect.Parameter.KEYWORD_ONLY
+    form = _compute_on.compute_on if keyword_form else _compute_on.compute_on2
+    return form(fn, compute_type=stream, out_memory_spaces=jax.memory.Space.Device)
 
 
 @dataclass(frozen=True)
@@ -562,7 +573,7 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
         s, m = gated_learn(s, variant, learning, key)
         return {f: getattr(s, f) for f in LEARNER_FIELDS}, m
 
-    overlapped_updates = compute_on(UPDATE_STREAM)(learner_updates)
+    overlapped_updates = on_stream(learner_updates)
 
     def iteration(state: SACState, variant: TargetParams, it):
         key, k_act, k_env, k_upd = jax.random.split(state.key, 4)
