@@ -78,7 +78,7 @@ def main(argv=None):
     ap.add_argument("--envs", default="CartPole-v1,Breakout-MinAtar")
     ap.add_argument("--seeds", default="1,16")
     ap.add_argument("--targets", default="reference,n1,n3,adaptive,retrace",
-                    help="comma list of reference, n1, n1-cond, n1-plain, n3, adaptive, retrace")
+                    help="comma list of reference, n1, n1-cond, n1-plain, n1-noclip, n1-nodouble, n3, adaptive, retrace")
     args = ap.parse_args(argv)
     out = Path(args.out)
     steps_for = {"CartPole-v1": 500_000, "Breakout-MinAtar": 1_000_000}
@@ -92,6 +92,9 @@ def main(argv=None):
     targets = {"n1": dict(target="nstep", n=1),
                "n1-cond": dict(target="nstep", n=1, learn_gate="cond"),
                "n1-plain": dict(target="nstep", n=1, double=False, max_grad_norm=0.0),
+               # What each of the two differences costs: n1 without clipping, n1 without double DQN.
+               "n1-noclip": dict(target="nstep", n=1, max_grad_norm=0.0),
+               "n1-nodouble": dict(target="nstep", n=1, double=False),
                "n3": dict(target="nstep", n=3),
                "adaptive": dict(target="adaptive", n_max=8), "retrace": dict(target="retrace", trace_length=8)}
     unknown = sorted(set(args.targets.split(",")) - set(targets) - {"reference"})
