@@ -7,9 +7,11 @@ set -u
 M=$OUT/next; mkdir -p "$M"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$M/device.txt"; date -u >> "$M/device.txt"
-timeout "${T_TARGETS:-150}" python benchmarks/bench_targets.py --out "$M/targets" --in-scan 50 --inner 1 --warmup 1 \
-  --repeats 5 --sections target --batch 4096,65536 --n-max 1,8,512 --rlax-max-n 8 > "$M/targets.log" 2>&1
-echo "targets rc=$?"; grep "^|" "$M/targets.log" | tail -n 8
+if [ "${T_TARGETS:-150}" -gt 0 ]; then  # T_TARGETS=0 skips the targets part (run in session 7)
+  timeout "${T_TARGETS:-150}" python benchmarks/bench_targets.py --out "$M/targets" --in-scan 50 --inner 1 --warmup 1 \
+    --repeats 5 --sections target --batch 4096,65536 --n-max 1,8,512 --rlax-max-n 8 > "$M/targets.log" 2>&1
+  echo "targets rc=$?"; grep "^|" "$M/targets.log" | tail -n 8
+fi
 if [ "${T_DQN:-400}" -gt 0 ]; then  # T_DQN=0 skips the DQN part
   timeout "${T_DQN:-400}" python benchmarks/bench_dqn.py --out "$M/dqn" --envs CartPole-v1,Breakout-MinAtar \
     --targets reference,n1,n1-plain --seeds 1,16 > "$M/dqn.log" 2>&1
