@@ -131,27 +131,42 @@ def init(example: dict[str, Any], num_lanes: int, capacity_per_lane: int) -> Buf
     )
 
 
-def add(state: BufferState, transition: dict[str, Any], update_count: Array) -> BufferState:
+def add(state: BufferState, transition: dict[str, Any], update_count: Array,
+        advance: Array | bool = True) -> BufferState:
     """Write one step of every lane at the write head and stamp it with ``update_count``.
 
     ``transition`` holds arrays with a leading lane axis ``[num_lanes, ...]`` matching ``init``.
+    ``advance`` (a bool, may be traced): ``False`` makes the add a no-op without a conditional:
+    the slot at the write head is rewritten with what it holds, and the head and size stay. The
+    storage is still updated in place; the price is reading one step of every lane.
     """
     chex.assert_trees_all_equal_structs(transition, state.data)
+
+    always = advance is True  # the common case: no select in the graph
+
+    def keep_unless_advance(store, x):
+        if always:
+            return x
+        return jnp.where(advance, x, jax.lax.dynamic_index_in_dim(store, state.pos, axis=1,
+                                                                  keepdims=False))
 
     def write(store, x):
         x = jnp.asarray(x, store.dtype)
         chex.assert_shape(x, (store.shape[0],) + store.shape[2:])
-        return jax.lax.dynamic_update_index_in_dim(store, x, state.pos, axis=1)
+        return jax.lax.dynamic_update_index_in_dim(store, keep_unless_advance(store, x), state.pos,
+                                                   axis=1)
 
     data = jax.tree.map(write, state.data, transition)
-    stamp = jnp.full((state.num_lanes,), update_count, jnp.int32)
+    stamp = keep_unless_advance(state.insert_step,
+                                jnp.full((state.num_lanes,), update_count, jnp.int32))
     insert_step = jax.lax.dynamic_update_index_in_dim(state.insert_step, stamp, state.pos, axis=1)
     capacity = state.capacity
+    step = jnp.asarray(advance, jnp.int32)
     return state.replace(
         data=data,
         insert_step=insert_step,
-        pos=(state.pos + 1) % capacity,
-        size=jnp.minimum(state.size + 1, capacity),
+        pos=(state.pos + step) % capacity,
+        size=jnp.minimum(state.size + step, capacity),
     )
 
 

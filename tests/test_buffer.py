@@ -412,6 +412,24 @@ def test_add_is_an_in_place_update():
     assert not big_copies, big_copies
 
 
+def test_add_without_advance_is_a_no_op_even_when_full():
+    """``advance=False`` (traced) changes nothing: not the head slot's data or stamp (which, in a
+    full buffer, is the oldest live transition), not pos or size; ``advance=True`` traced is the
+    ordinary add. Checked at a partly filled buffer and at a full, wrapped one."""
+    tr = jax.tree.map(lambda x: jnp.full((1,) + x.shape, 7, x.dtype), example())
+    add = jax.jit(buffer.add)
+    for n_adds in (3, 10):  # capacity 4: partly filled, then full with the head at slot 2
+        state, _ = fill(1, 4, *make_stream(0, 1, n_adds, 0.0, 0.0))
+        same = add(state, tr, 99, jnp.bool_(False))
+        for a, b in zip(jax.tree.leaves(same), jax.tree.leaves(state), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        moved = add(state, tr, 99, jnp.bool_(True))
+        want = buffer.add(state, tr, 99)
+        for a, b in zip(jax.tree.leaves(moved), jax.tree.leaves(want), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert int(moved.size) == min(n_adds + 1, 4)
+
+
 # --------------------------------------------------------------------------------------------
 # Uniformity and misuse.
 # --------------------------------------------------------------------------------------------

@@ -336,31 +336,41 @@ def test_learn_equals_scan_of_keyed_updates():
 
 
 # ------------------------------------------------------------------------------- overlapped updates
-def test_overlapped_iteration_updates_from_the_replay_before_its_step():
-    """``overlap_updates``: acting, env step and replay are those of the ordinary iteration, and
-    the learner is what ``learn`` makes of the state before the step (its replay, its normaliser).
-    The updates are one computation (``compute_on``, a stream of their own on a GPU) whose
-    outputs are the learner fields and metrics only, never the replay."""
-    plain = sac.make_learner(tiny_config(updates_per_iter=2))
-    over = sac.make_learner(tiny_config(updates_per_iter=2, overlap_updates=True))
-    tr = plain.trainer
+def _close(a, b):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-6)
+
+
+def test_overlapped_iteration_learns_from_the_replay_up_to_the_previous_step():
+    """``overlap_updates``: acting and the env step are the ordinary iteration's; the updates add
+    the previous iteration's transition (``pending``) and then make what ``learn`` makes of that
+    replay; this step's transition becomes the next ``pending``. The updates are one computation
+    (``compute_on``, a stream of its own on a GPU) whose outputs are the learner, the replay and
+    the metrics."""
+    cfg = tiny_config(updates_per_iter=2, overlap_updates=True)
+    over, plain = sac.make_learner(cfg), sac.make_learner(tiny_config(updates_per_iter=2))
+    tr = over.trainer
     state = jax.jit(tr.init)(jax.random.PRNGKey(1), tr.variant)
     state, _ = jax.jit(tr.run_chunk)(state, tr.variant, 0)  # some data and some learning
-    it = jnp.int32(tr.steps_per_chunk // 2)  # past learning_starts (0)
-    s_plain, _ = jax.jit(plain.iteration)(state, tr.variant, it)
+    assert bool(state.pending["valid"])
+    it = jnp.int32(tr.steps_per_chunk // cfg.num_envs)  # the next iteration
     s_over, m_over = jax.jit(over.iteration)(state, tr.variant, it)
+    s_plain, _ = jax.jit(plain.iteration)(state, tr.variant, it)
+    p = state.pending
+    pre = state.replace(buffer=buffer_lib.add(state.buffer, p["transition"], p["stamp"]))
     k_upd = jax.random.split(state.key, 4)[3]
-    s_learn, m_learn = jax.jit(lambda s: plain.learn(s, tr.variant, k_upd))(state)
+    s_learn, m_learn = jax.jit(lambda s: plain.learn(s, tr.variant, k_upd))(pre)
 
-    def close(a, b):
-        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-6)
-
-    acting = ("buffer", "env_state", "obs", "obs_norm", "env_steps", "episode_return", "key")
-    close([getattr(s_over, f) for f in acting], [getattr(s_plain, f) for f in acting])
-    close([getattr(s_over, f) for f in sac.LEARNER_FIELDS], [getattr(s_learn, f) for f in sac.LEARNER_FIELDS])
-    close([m_over[k] for k in sac.UPDATE_METRICS], [m_learn[k] for k in sac.UPDATE_METRICS])
-    # The ordinary iteration learns from the replay after its step: other parameters.
+    acting = ("env_state", "obs", "obs_norm", "env_steps", "episode_return", "key")
+    _close([getattr(s_over, f) for f in acting], [getattr(s_plain, f) for f in acting])
+    _close(s_over.buffer, pre.buffer)
+    _close([getattr(s_over, f) for f in sac.LEARNER_FIELDS], [getattr(s_learn, f) for f in sac.LEARNER_FIELDS])
+    _close([m_over[k] for k in sac.UPDATE_METRICS], [m_learn[k] for k in sac.UPDATE_METRICS])
+    # This step's transition waits as the next pending one: what the ordinary iteration wrote.
+    head = int(state.buffer.pos)
+    _close(s_over.pending["transition"], jax.tree.map(lambda d: d[:, head], s_plain.buffer.data))
+    assert int(s_over.pending["stamp"]) == int(state.update_count)
+    # The ordinary iteration learns from a replay one step newer: other parameters.
     assert not all(np.allclose(np.asarray(x), np.asarray(y)) for x, y in
                    zip(jax.tree.leaves(s_over.params), jax.tree.leaves(s_plain.params), strict=True))
 
@@ -370,11 +380,41 @@ def test_overlapped_iteration_updates_from_the_replay_before_its_step():
                 and e.params["compute_type"] == sac.UPDATE_STREAM]
 
     calls = on_stream(over)
-    learner_leaves = jax.tree.leaves({f: getattr(state, f) for f in sac.LEARNER_FIELDS})
-    assert len(calls) == 1 and len(calls[0].outvars) == len(learner_leaves) + len(sac.UPDATE_METRICS)
+    outs = jax.tree.leaves(({f: getattr(state, f) for f in sac.LEARNER_FIELDS}, state.buffer))
+    assert len(calls) == 1 and len(calls[0].outvars) == len(outs) + len(sac.UPDATE_METRICS)
     assert on_stream(plain) == []
-    # The annotation survives vmap over seeds and the chunk's scan, into the lowered program.
-    seeds = jax.vmap(lambda k: over.trainer.init(k, tr.variant))(jax.random.split(jax.random.PRNGKey(0), 2))
-    text = jax.jit(jax.vmap(over.trainer.run_chunk, in_axes=(0, None, None))).lower(
-        seeds, tr.variant, 0).as_text()
-    assert text.count('_xla_stream_annotation = "1"') >= 1
+
+
+def test_overlapped_first_iteration_adds_and_learns_nothing():
+    """With no previous transition (the first iteration, even with learning_starts = 0), the
+    updates change nothing and the replay stays empty; the step's transition becomes pending."""
+    over = sac.make_learner(tiny_config(updates_per_iter=2, overlap_updates=True, learning_starts=0))
+    tr = over.trainer
+    state = jax.jit(tr.init)(jax.random.PRNGKey(2), tr.variant)
+    s1, m1 = jax.jit(over.iteration)(state, tr.variant, jnp.int32(0))
+    assert int(s1.buffer.size) == 0 and int(s1.buffer.pos) == 0
+    assert int(s1.update_count) == 0 and float(m1["learning"]) == 0.0
+    _close(s1.params, state.params)
+    assert bool(s1.pending["valid"])
+    s2, m2 = jax.jit(over.iteration)(s1, tr.variant, jnp.int32(1))
+    assert int(s2.buffer.size) == 1 and int(s2.update_count) == 2 and float(m2["learning"]) == 1.0
+
+
+def test_overlapped_chunk_copies_no_replay_storage_and_keeps_the_annotation():
+    """The compiled chunk (donated, CPU) has no copy of a replay array: the replay is written and
+    read inside the updates' computation, in place. The stream annotation survives vmap over seeds
+    and the chunk's scan into the lowered program. (The CPU is a proxy: a GPU build may differ.)"""
+    import re
+
+    cfg = tiny_config(updates_per_iter=2, overlap_updates=True, buffer_size=256)
+    tr = sac.make_trainer(cfg)
+    state = jax.jit(tr.init)(jax.random.PRNGKey(0), tr.variant)
+    text = jax.jit(tr.run_chunk, donate_argnums=0).lower(state, tr.variant, 0).compile().as_text()
+    lanes, per_lane = cfg.num_envs, cfg.buffer_size // cfg.num_envs
+    storage = re.compile(rf"= \S*\[{lanes},{per_lane}[\],]")
+    lines = [ln for ln in text.split("\n") if storage.search(ln)]
+    assert lines  # the pattern does find the replay's arrays
+    assert [ln for ln in lines if re.search(r" copy(-start)?\(", ln)] == []
+    seeds = jax.vmap(lambda k: tr.init(k, tr.variant))(jax.random.split(jax.random.PRNGKey(0), 2))
+    lowered = jax.jit(jax.vmap(tr.run_chunk, in_axes=(0, None, None))).lower(seeds, tr.variant, 0)
+    assert '_xla_stream_annotation = "1"' in lowered.as_text()

@@ -51,6 +51,7 @@ from anstep_jax.agents.common import (
     target_params,
     validate_replay,
     when_learning,
+    when_learning_select,
 )
 from anstep_jax.agents.dqn import evaluate_discrete as evaluate
 from anstep_jax.agents.dqn import first_episode_return
@@ -112,12 +113,13 @@ class SACConfig(RunConfig):
                           "vmap, for every env); K > 0 draws each env's next initial state every K "
                           "steps instead (an episode shorter than K steps may reuse it)")
     overlap_updates: bool = _f(False, "run each iteration's gradient updates beside its env step "
-                               "instead of after it: they sample the replay and the observation "
-                               "normaliser as they were before this iteration's transitions (one "
-                               "iteration older; acting is unchanged), so nothing orders the two "
-                               "and on a GPU they run on two CUDA streams (XLA_FLAGS="
-                               "--xla_gpu_experimental_stream_annotation=true), the updates "
-                               "overlapping a latency-bound simulator step")
+                               "instead of after it: they learn from the replay and observation "
+                               "normaliser up to the previous iteration (acting is unchanged; "
+                               "the first iteration learns nothing), so nothing orders the two, "
+                               "and they carry a GPU stream annotation: with XLA_FLAGS="
+                               "--xla_gpu_experimental_stream_annotation=true XLA may run them on "
+                               "a second CUDA stream (whether they overlap the simulator step "
+                               "is not yet measured)")
     store_env_state: bool = _f(False, "also store the gymnax env state before each step and the "
                                "true state after it (before any auto-reset) in replay, for "
                                "anstep_jax.analysis (gymnax envs only; training is unchanged)")
@@ -219,6 +221,9 @@ class SACState:
     env_steps: jax.Array
     episode_return: jax.Array  # [num_envs]
     lockstep: LockstepEval | None = None  # only with SACConfig.eval_lockstep
+    # Only with SACConfig.overlap_updates: the last iteration's transition (``transition``, its
+    # ``stamp`` and whether there is one, ``valid``), added to the replay by the next updates.
+    pending: dict | None = None
 
 
 # ---------------------------------------------------------------------------- tanh-Gaussian policy
@@ -476,6 +481,10 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
         )
         if lockstep:  # a placeholder of the right structure: every chunk starts a fresh one
             state = state.replace(lockstep=start_lockstep(key, params, state.obs_norm, 0))
+        if config.overlap_updates:  # no transition yet: the first add is a no-op
+            state = state.replace(pending=dict(
+                transition=jax.tree.map(lambda x: jnp.zeros((num_envs,) + x.shape, x.dtype), example),
+                stamp=jnp.int32(0), valid=jnp.bool_(False)))
         return strong_types(state)
 
     # Network forward passes per sample for the target (actor + critic, a twin counts once).
@@ -563,25 +572,34 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
         return when_learning(learning, lambda s: learn(s, variant, key), state, zero_update_metrics)
 
     @jax.jit
-    def learner_updates(learner: dict, buffer, obs_norm, variant: TargetParams, learning, key):
-        """:func:`learn` on the learner fields alone (``LEARNER_FIELDS``), given the replay and
-        the normaliser: its inputs and outputs leave out the environments and the replay, so it
-        can run as its own computation on another stream without copying the buffer."""
+    def learner_updates(learner: dict, buffer, pending: dict, obs_norm, variant: TargetParams,
+                        learning, key):
+        """``overlap_updates``' computation: add the previous iteration's transition
+        (``pending``) to the replay, then :func:`learn` on the learner fields
+        (``LEARNER_FIELDS``) from that replay and ``obs_norm``. Returns the learner fields, the
+        replay and the metrics. Nothing here reads this iteration's env step, and the replay is
+        written and read inside this one computation (in place: no copy of the storage)."""
+        buffer = buffer_lib.add(buffer, pending["transition"], pending["stamp"],
+                                advance=pending["valid"])
         # Placeholders for the fields learn never reads (acting: envs, obs, returns).
         s = SACState(**learner, buffer=buffer, obs_norm=obs_norm, env_state=None, obs=None,
                      key=key, env_steps=None, episode_return=None)
-        s, m = gated_learn(s, variant, learning, key)
-        return {f: getattr(s, f) for f in LEARNER_FIELDS}, m
+        # A select, not a cond: no predicate for the host to wait on inside the side stream.
+        s, m = when_learning_select(learning, lambda s: learn(s, variant, key), s,
+                                    zero_update_metrics, LEARNER_FIELDS)
+        return {f: getattr(s, f) for f in LEARNER_FIELDS}, s.buffer, m
 
-    overlapped_updates = on_stream(learner_updates)
+    overlapped_updates = on_stream(learner_updates) if config.overlap_updates else None
 
     def iteration(state: SACState, variant: TargetParams, it):
         key, k_act, k_env, k_upd = jax.random.split(state.key, 4)
         warmup = it < learning_start_iter
-        if config.overlap_updates:  # from the replay before this step: nothing waits on the env
-            learned, m_upd = overlapped_updates({f: getattr(state, f) for f in LEARNER_FIELDS},
-                                                state.buffer, state.obs_norm, variant, ~warmup,
-                                                k_upd)
+        if config.overlap_updates:
+            # The replay up to the previous iteration: nothing here waits on this env step. The
+            # first iteration has no previous transition, so it never learns.
+            learned, buf_upd, m_upd = overlapped_updates(
+                {f: getattr(state, f) for f in LEARNER_FIELDS}, state.buffer, state.pending,
+                state.obs_norm, variant, jnp.logical_and(~warmup, it >= 1), k_upd)
 
         def random_act(_):
             a = jax.random.uniform(k_act, (num_envs, act_dim), minval=-1.0, maxval=1.0)
@@ -624,7 +642,12 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             nxt = jax.vmap(raw_step)(jax.random.split(k_env, num_envs), state.env_state,
                                      to_env_action(action))
             transition.update(env_state=state.env_state, next_env_state=nxt)
-        buf = buffer_lib.add(state.buffer, transition, state.update_count)
+        if config.overlap_updates:  # added by the next iteration's updates
+            buf = buf_upd
+            state = state.replace(pending=dict(transition=transition, stamp=state.update_count,
+                                               valid=jnp.bool_(True)))
+        else:
+            buf = buffer_lib.add(state.buffer, transition, state.update_count)
         ended = jnp.maximum(st.terminated, st.truncated).astype(jnp.float32)
         ep_ret = state.episode_return + st.reward
         state = state.replace(buffer=buf, env_state=env_state, obs=st.obs, key=key,
@@ -638,7 +661,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             state, m = state.replace(**learned), m_upd
         else:
             state, m = gated_learn(state, variant, ~warmup, k_upd)
-        m = dict(m, learning=(~warmup).astype(jnp.float32),
+        learning = jnp.logical_and(~warmup, it >= 1) if config.overlap_updates else ~warmup
+        m = dict(m, learning=learning.astype(jnp.float32),
                  episodes=jnp.sum(ended), episode_return_sum=jnp.sum(ended * ep_ret))
         return state, m
 
