@@ -5,7 +5,8 @@ target copy every 500 env steps, lr 2.5e-4, an MLP on flattened observations.  R
 n = 1, n = 3, adaptive (n_max 8), Retrace (trace 8), and ``reference`` (PureJaxRL's DQN algorithm,
 ``benchmarks/reference_dqn.py``, in the same process), each for 1 and 16 vmapped seeds, on
 CartPole-v1 (500k steps) and Breakout-MinAtar (1M steps).  Compile time is measured apart
-(``lower().compile()``); run time is the compiled program on fresh keys.
+(``lower().compile()``); run time is the compiled program on fresh keys, ``--rounds`` times per
+row, round-robin over the rows of one env and seed count (the median is reported).
 
     python benchmarks/bench_dqn.py --out DIR            # GPU, full sizes
     python benchmarks/bench_dqn.py --out DIR --quick    # CPU, small sizes
@@ -26,15 +27,18 @@ import numpy as np
 from anstep_jax.agents import dqn
 
 
-def run_timed(train, *args):
-    """Compile ``jit(vmap(train))`` for ``args`` (timed apart), then run it once: ``(metrics,
-    compile_s, run_s)``."""
+def compile_timed(train, *args):
+    """``jit(vmap(train))`` compiled for ``args``: ``(compiled, compile_s)``."""
     t = time.perf_counter()
     compiled = jax.jit(jax.vmap(train)).lower(*args).compile()
-    compile_s = time.perf_counter() - t
+    return compiled, time.perf_counter() - t
+
+
+def run_once(compiled, args):
+    """One run of a compiled program: ``(outputs, run_s)``."""
     t = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
-    return out, compile_s, time.perf_counter() - t
+    return out, time.perf_counter() - t
 
 
 def timing_row(seeds, steps, updates, compile_s, run_s, final, **ids) -> dict:
@@ -47,28 +51,57 @@ def timing_row(seeds, steps, updates, compile_s, run_s, final, **ids) -> dict:
                 final_eval_mean=float(final.mean()), final_eval_min=float(final.min()))
 
 
-def time_config(config: dqn.DQNConfig, seeds: int, window: int | None = None) -> dict:
+def prepare_config(config: dqn.DQNConfig, seeds: int, window: int | None = None):
+    """Our trainer for ``config`` and ``seeds``, compiled: ``(compiled, args, compile_s, row)``
+    with ``row(outputs, run_s) -> dict``."""
     trainer = dqn.make_trainer(config, window)
     keys = jax.random.split(jax.random.PRNGKey(1), seeds)
     variants = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,)), trainer.variant)
-    (_, metrics), compile_s, run_s = run_timed(trainer.train, keys, variants)
-    return timing_row(seeds, trainer.num_chunks * trainer.steps_per_chunk,
-                      int(np.asarray(metrics["updates"])[0, -1]), compile_s, run_s,
-                      np.asarray(metrics["eval_return"])[:, -1],
-                      env=config.env, target=config.target, n=config.n, n_max=config.n_max)
+    compiled, compile_s = compile_timed(trainer.train, keys, variants)
+
+    def row(out, run_s):
+        _, metrics = out
+        return timing_row(seeds, trainer.num_chunks * trainer.steps_per_chunk,
+                          int(np.asarray(metrics["updates"])[0, -1]), compile_s, run_s,
+                          np.asarray(metrics["eval_return"])[:, -1],
+                          env=config.env, target=config.target, n=config.n, n_max=config.n_max)
+
+    return compiled, (keys, variants), compile_s, row
 
 
-def time_reference(env: str, steps: int, seeds: int, learning_starts: int) -> dict:
-    """The same timing for ``reference_dqn`` (the baseline, side by side in this process)."""
+def prepare_reference(env: str, steps: int, seeds: int, learning_starts: int):
+    """The same for ``reference_dqn`` (the baseline, side by side in this process)."""
     import sys
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import reference_dqn
 
     train = reference_dqn.make_train(env, steps, learning_starts=learning_starts)
-    metrics, compile_s, run_s = run_timed(train, jax.random.split(jax.random.PRNGKey(1), seeds))
-    return timing_row(seeds, steps, int(np.asarray(metrics["updates"])[0]), compile_s, run_s,
-                      metrics["train_return"], env=env, target="reference (PureJaxRL's DQN)",
-                      n=1, n_max=1)
+    args = (jax.random.split(jax.random.PRNGKey(1), seeds),)
+    compiled, compile_s = compile_timed(train, *args)
+
+    def row(metrics, run_s):
+        return timing_row(seeds, steps, int(np.asarray(metrics["updates"])[0]), compile_s, run_s,
+                          metrics["train_return"], env=env, target="reference (PureJaxRL's DQN)",
+                          n=1, n_max=1)
+
+    return compiled, args, compile_s, row
+
+
+def time_rows(prepared: dict, rounds: int) -> list[dict]:
+    """Run every compiled row ``rounds`` times, round-robin (so drift of the machine falls on all
+    rows alike); each row reports the median run time and every round's."""
+    times = {name: [] for name in prepared}
+    outs = {}
+    for _ in range(rounds):
+        for name, (compiled, args, _, _) in prepared.items():
+            outs[name], dt = run_once(compiled, args)
+            times[name].append(dt)
+    rows = []
+    for name, (_, _, _, row) in prepared.items():
+        r = dict(label=name, **row(outs[name], float(np.median(times[name]))))
+        r["run_s_rounds"] = [round(t, 2) for t in times[name]]
+        rows.append(r)
+    return rows
 
 
 def main(argv=None):
@@ -77,6 +110,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="small sizes for a CPU check")
     ap.add_argument("--envs", default="CartPole-v1,Breakout-MinAtar")
     ap.add_argument("--seeds", default="1,16")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="timed runs of each row, round-robin over the rows of one env and seed "
+                         "count after all of them compiled; rows report the median")
     ap.add_argument("--targets", default="reference,n1,n3,adaptive,retrace",
                     help="comma list of reference, n1, n1-cond, n1-plain, n1-noclip, n1-nodouble, n3, adaptive, retrace")
     args = ap.parse_args(argv)
@@ -100,6 +136,8 @@ def main(argv=None):
     unknown = sorted(set(args.targets.split(",")) - set(targets) - {"reference"})
     if unknown:
         ap.error(f"unknown target(s) {unknown}; choose from reference, {', '.join(targets)}")
+    if args.rounds < 1:
+        ap.error(f"--rounds must be >= 1, got {args.rounds}")
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for env in args.envs.split(","):
@@ -107,12 +145,13 @@ def main(argv=None):
         for seeds in [int(s) for s in args.seeds.split(",")]:
             if args.quick:
                 seeds = min(seeds, 4)
+            prepared = {}
             for name in args.targets.split(","):
+                if name in prepared:
+                    continue
                 if name == "reference":
                     ls = 2_000 if args.quick else base["learning_starts"]
-                    row = dict(label=name, **time_reference(env, steps, seeds, ls))
-                    rows.append(row)
-                    print(json.dumps(row), flush=True)
+                    prepared[name] = prepare_reference(env, steps, seeds, ls)
                     continue
                 # One greedy evaluation, at the end (the reference evaluates nothing): up to
                 # session 6 our rows ran five, sequential scans of 5% as many iterations as
@@ -122,7 +161,8 @@ def main(argv=None):
                                     **{**base, **targets[name]})
                 if args.quick:
                     cfg = dataclasses.replace(cfg, learning_starts=2_000)
-                row = dict(label=name, **time_config(cfg, seeds))
+                prepared[name] = prepare_config(cfg, seeds)
+            for row in time_rows(prepared, args.rounds):
                 rows.append(row)
                 print(json.dumps(row), flush=True)
     (out / "bench_dqn.json").write_text(json.dumps(dict(device=jax.devices()[0].device_kind,
@@ -130,6 +170,7 @@ def main(argv=None):
     print(f"\ndevice: {jax.devices()[0].device_kind}")
     print("final eval: our rows' last greedy evaluation; the reference's mean training return over "
           "its last 10% of steps (epsilon-greedy)")
+    print(f"run s: median of {args.rounds} round(s), round-robin over the rows of one env and seed count")
     print("| env | target | seeds | steps | run s | compile s | env steps/s per seed | updates/s | vs n=1 same seeds | vs reference same seeds | final eval |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     def ratio(r, label):

@@ -18,12 +18,15 @@ def load(name):
 
 def test_bench_dqn_quick_with_reference(tmp_path):
     load("bench_dqn").main(["--out", str(tmp_path), "--quick", "--envs", "CartPole-v1",
-                            "--seeds", "1", "--targets", "reference,n1-plain"])
+                            "--seeds", "1", "--targets", "reference,n1-plain", "--rounds", "3"])
     rows = json.loads((tmp_path / "bench_dqn.json").read_text())["rows"]
     by = {r["label"]: r for r in rows}
     assert set(by) == {"reference", "n1-plain"}
     for r in rows:
         assert r["env_steps"] == 40_000 and r["run_s"] > 0
+        # three timed rounds each, and the row's time is their median
+        assert len(r["run_s_rounds"]) == 3
+        assert r["run_s"] == pytest.approx(sorted(r["run_s_rounds"])[1], abs=0.011)
     # the same schedule: one update per vector step of 10 envs after 2,000 warm-up steps
     assert by["reference"]["updates"] == by["n1-plain"]["updates"] == (40_000 - 2_000) // 10
     # the baseline learns (a uniformly random CartPole policy returns about 22)
@@ -34,6 +37,10 @@ def test_bench_dqn_rejects_unknown_target(tmp_path, capsys):
     with pytest.raises(SystemExit):
         load("bench_dqn").main(["--out", str(tmp_path / "never"), "--quick", "--targets", "n1,bogus"])
     assert "bogus" in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()
+    with pytest.raises(SystemExit):
+        load("bench_dqn").main(["--out", str(tmp_path / "never"), "--quick", "--rounds", "0"])
+    assert "--rounds must be >= 1" in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
 
 
