@@ -568,9 +568,6 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
     zero_update_metrics = {k: jnp.float32(0) for k in UPDATE_METRICS}
 
     # ------------------------------------------------------------------------------ one iteration
-    def gated_learn(state: SACState, variant: TargetParams, learning, key):
-        return when_learning(learning, lambda s: learn(s, variant, key), state, zero_update_metrics)
-
     @jax.jit
     def learner_updates(learner: dict, buffer, pending: dict, obs_norm, variant: TargetParams,
                         learning, key):
@@ -594,12 +591,14 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
     def iteration(state: SACState, variant: TargetParams, it):
         key, k_act, k_env, k_upd = jax.random.split(state.key, 4)
         warmup = it < learning_start_iter
+        learning = ~warmup
         if config.overlap_updates:
             # The replay up to the previous iteration: nothing here waits on this env step. The
             # first iteration has no previous transition, so it never learns.
+            learning = jnp.logical_and(learning, it >= 1)
             learned, buf_upd, m_upd = overlapped_updates(
                 {f: getattr(state, f) for f in LEARNER_FIELDS}, state.buffer, state.pending,
-                state.obs_norm, variant, jnp.logical_and(~warmup, it >= 1), k_upd)
+                state.obs_norm, variant, learning, k_upd)
 
         def random_act(_):
             a = jax.random.uniform(k_act, (num_envs, act_dim), minval=-1.0, maxval=1.0)
@@ -660,8 +659,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
         if config.overlap_updates:
             state, m = state.replace(**learned), m_upd
         else:
-            state, m = gated_learn(state, variant, ~warmup, k_upd)
-        learning = jnp.logical_and(~warmup, it >= 1) if config.overlap_updates else ~warmup
+            state, m = when_learning(learning, lambda s: learn(s, variant, k_upd), state,
+                                     zero_update_metrics)
         m = dict(m, learning=learning.astype(jnp.float32),
                  episodes=jnp.sum(ended), episode_return_sum=jnp.sum(ended * ep_ret))
         return state, m
