@@ -52,8 +52,8 @@ def timing_row(seeds, steps, updates, compile_s, run_s, final, **ids) -> dict:
 
 
 def prepare_config(config: dqn.DQNConfig, seeds: int, window: int | None = None):
-    """Our trainer for ``config`` and ``seeds``, compiled: ``(compiled, args, compile_s, row)``
-    with ``row(outputs, run_s) -> dict``."""
+    """Our trainer for ``config`` and ``seeds``, compiled: ``(compiled, args, row)`` with
+    ``row(outputs, run_s) -> dict`` (the compile time inside)."""
     trainer = dqn.make_trainer(config, window)
     keys = jax.random.split(jax.random.PRNGKey(1), seeds)
     variants = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,)), trainer.variant)
@@ -66,7 +66,7 @@ def prepare_config(config: dqn.DQNConfig, seeds: int, window: int | None = None)
                           np.asarray(metrics["eval_return"])[:, -1],
                           env=config.env, target=config.target, n=config.n, n_max=config.n_max)
 
-    return compiled, (keys, variants), compile_s, row
+    return compiled, (keys, variants), row
 
 
 def prepare_reference(env: str, steps: int, seeds: int, learning_starts: int):
@@ -84,7 +84,7 @@ def prepare_reference(env: str, steps: int, seeds: int, learning_starts: int):
                           metrics["train_return"], env=env, target="reference (PureJaxRL's DQN)",
                           n=1, n_max=1)
 
-    return compiled, args, compile_s, row
+    return compiled, args, row
 
 
 def time_rows(prepared: dict, rounds: int) -> list[dict]:
@@ -93,11 +93,11 @@ def time_rows(prepared: dict, rounds: int) -> list[dict]:
     times = {name: [] for name in prepared}
     outs = {}
     for _ in range(rounds):
-        for name, (compiled, args, _, _) in prepared.items():
+        for name, (compiled, args, _) in prepared.items():
             outs[name], dt = run_once(compiled, args)
             times[name].append(dt)
     rows = []
-    for name, (_, _, _, row) in prepared.items():
+    for name, (_, _, row) in prepared.items():
         r = dict(label=name, **row(outs[name], float(np.median(times[name]))))
         r["run_s_rounds"] = [round(t, 2) for t in times[name]]
         rows.append(r)
