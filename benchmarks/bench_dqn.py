@@ -114,7 +114,7 @@ def main(argv=None):
                     help="timed runs of each row, round-robin over the rows of one env and seed "
                          "count after all of them compiled; rows report the median")
     ap.add_argument("--targets", default="reference,n1,n3,adaptive,retrace",
-                    help="comma list of reference, n1, n1-cond, n1-plain, n1-noclip, n1-nodouble, n3, adaptive, retrace")
+                    help="comma list of reference, n1, n1-cond, n1-plain, n1-plain-cond, n1-noclip, n1-nodouble, n3, adaptive, retrace")
     args = ap.parse_args(argv)
     out = Path(args.out)
     steps_for = {"CartPole-v1": 500_000, "Breakout-MinAtar": 1_000_000}
@@ -128,6 +128,8 @@ def main(argv=None):
     targets = {"n1": dict(target="nstep", n=1),
                "n1-cond": dict(target="nstep", n=1, learn_gate="cond"),
                "n1-plain": dict(target="nstep", n=1, double=False, max_grad_norm=0.0),
+               "n1-plain-cond": dict(target="nstep", n=1, double=False, max_grad_norm=0.0,
+                                     learn_gate="cond"),
                # What each of the two differences costs: n1 without clipping, n1 without double DQN.
                "n1-noclip": dict(target="nstep", n=1, max_grad_norm=0.0),
                "n1-nodouble": dict(target="nstep", n=1, double=False),

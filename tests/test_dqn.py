@@ -157,5 +157,13 @@ def test_learn_gate_select_equals_cond_and_has_no_branch(target):
 
 
 def test_unknown_learn_gate_is_rejected_before_compiling():
-    with pytest.raises(ConfigError, match="--learn-gate must be one of cond, select"):
+    with pytest.raises(ConfigError, match="--learn-gate must be one of auto, cond, select"):
         dqn.make_trainer(dqn.DQNConfig(learn_gate="maybe"))
+
+
+def test_auto_learn_gate_is_cond_on_cpu_and_select_on_accelerators():
+    assert dqn.resolve_learn_gate("auto", "cpu") == "cond"
+    assert dqn.resolve_learn_gate("auto", "gpu") == "select"
+    assert dqn.resolve_learn_gate("auto", "tpu") == "select"
+    assert dqn.resolve_learn_gate("select", "cpu") == "select"
+    assert dqn.resolve_learn_gate("cond", "gpu") == "cond"
