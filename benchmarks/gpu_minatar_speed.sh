@@ -9,7 +9,7 @@ FINAL_OUT=$OUT; OUT=/tmp/res; rm -rf $OUT; mkdir -p $OUT
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/device.txt"; date -u >> "$OUT/device.txt"
 T0=$(date +%s)
-CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE"
+. benchmarks/xla_flags.sh
 i=0
 for flags in "" "$CB"; do
   i=$((i + 1)); echo "setting $i: XLA_FLAGS='$flags'" | tee -a "$OUT/settings.txt"

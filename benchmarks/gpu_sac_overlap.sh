@@ -15,8 +15,7 @@ set -u
 M=$OUT/overlap; mkdir -p "$M"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$M/device.txt"; date -u >> "$M/device.txt"
-STREAM="--xla_gpu_experimental_stream_annotation=true"
-CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE"
+. benchmarks/xla_flags.sh  # CB, STREAM
 for setting in ${SETTINGS:-stream stream+cb}; do
   case $setting in
     stream) flags="$STREAM" ;;
