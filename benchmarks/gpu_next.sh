@@ -14,7 +14,7 @@ if [ "${T_TARGETS:-150}" -gt 0 ]; then  # T_TARGETS=0 skips the targets part (ru
   echo "targets rc=$?"; grep "^|" "$M/targets.log" | tail -n 8
 fi
 if [ "${T_DQN:-480}" -gt 0 ]; then  # T_DQN=0 skips the DQN part
-  timeout "${T_DQN:-480}" python benchmarks/bench_dqn.py --out "$M/dqn" --envs "${DQN_ENVS:-CartPole-v1,Breakout-MinAtar}" \
-    --targets "${DQN_TARGETS:-reference,n1,n1-plain}" --seeds 1,16 --rounds "${ROUNDS:-2}" > "$M/dqn.log" 2>&1
-  echo "dqn rc=$?"; grep "^|" "$M/dqn.log" | tail -n 14
+  timeout "${T_DQN:-480}" python benchmarks/bench_dqn.py --out "$M/${DQN_TAG:-dqn}" --envs "${DQN_ENVS:-CartPole-v1,Breakout-MinAtar}" \
+    --targets "${DQN_TARGETS:-reference,n1,n1-plain}" --seeds 1,16 --rounds "${ROUNDS:-2}" > "$M/${DQN_TAG:-dqn}.log" 2>&1
+  echo "dqn rc=$?"; grep "^|" "$M/${DQN_TAG:-dqn}.log" | tail -n 14
 fi

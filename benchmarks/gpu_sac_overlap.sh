@@ -10,6 +10,7 @@
 # CUDA-graph command buffers (one launch for a whole update loop, and while loops kept on the
 # device where XLA can).
 #   SETTINGS="stream" bash benchmarks/gpu_sac_overlap.sh   # one setting only
+#   ORDER=ours TAG=_base ...   # other parts into sac_<setting>_base (a second call does not overwrite the first)
 #   T_SEEDS=300 ... adds 1 vs 8 seeds (lockstep evaluation) at the end
 set -u
 M=$OUT/overlap; mkdir -p "$M"
@@ -23,9 +24,9 @@ for setting in ${SETTINGS:-stream stream+cb}; do
     *) echo "unknown setting $setting"; exit 2 ;;
   esac
   echo "setting $setting: XLA_FLAGS='$flags'" | tee -a "$M/settings.txt"
-  XLA_FLAGS="$flags" timeout "${T_OVERLAP:-330}" python benchmarks/bench_sac.py --out "$M/sac_$setting" \
-    --order "${ORDER:-floor,overlap,ours}" --steps 256000 --num-evals 2 > "$M/sac_$setting.log" 2>&1
-  echo "  rc=$?"; grep -E "^\||chunk|compiled|Error" "$M/sac_$setting.log" | tail -n 16 | cut -c1-300
+  XLA_FLAGS="$flags" timeout "${T_OVERLAP:-330}" python benchmarks/bench_sac.py --out "$M/sac_$setting${TAG:-}" \
+    --order "${ORDER:-floor,overlap,ours}" --steps 256000 --num-evals 2 > "$M/sac_$setting${TAG:-}.log" 2>&1
+  echo "  rc=$?"; grep -E "^\||chunk|compiled|Error" "$M/sac_$setting${TAG:-}.log" | tail -n 16 | cut -c1-300
 done
 if [ "${T_SEEDS:-0}" -gt 0 ]; then
   timeout "$T_SEEDS" python benchmarks/bench_sac.py --out "$M/seeds" --order seeds --seed-steps 256000 \
