@@ -124,7 +124,8 @@ def main(argv=None):
     # "n1-plain" is the reference's algorithm (max over the target network, no double DQN, no
     # gradient clipping); "n1" is our default (double DQN: one more forward pass of the online
     # network per update; global-norm clipping at 10). "n1-cond" is "n1" with learning gated by a
-    # lax.cond, as before session 6 (the default is a select: no host round trip per iteration).
+    # lax.cond, as before session 6 (the default, learn_gate auto, is a select on a GPU: no host
+    # round trip per iteration; and a cond on a CPU, so there "n1-plain" = "n1-plain-cond").
     targets = {"n1": dict(target="nstep", n=1),
                "n1-cond": dict(target="nstep", n=1, learn_gate="cond"),
                "n1-plain": dict(target="nstep", n=1, double=False, max_grad_norm=0.0),
