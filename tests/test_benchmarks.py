@@ -81,14 +81,13 @@ def test_bench_sac_update_ab_counts_kernels_and_agrees(capsys):
 
 
 def test_gpu_scripts_parse_and_the_queue_checks_before_running(tmp_path):
-    root = ROOT
-    for script in sorted((root / "benchmarks").glob("*.sh")):
+    for script in sorted((ROOT / "benchmarks").glob("*.sh")):
         assert subprocess.run(["bash", "-n", str(script)]).returncode == 0, script.name
     env = dict(os.environ, OUT=str(tmp_path), BUDGET_S="50")
     queue = ["bash", "benchmarks/gpu_queue.sh"]
-    bad = subprocess.run(queue, cwd=root, env=dict(env, PARTS="overlap nope"), capture_output=True, text=True)
+    bad = subprocess.run(queue, cwd=ROOT, env=dict(env, PARTS="overlap nope"), capture_output=True, text=True)
     assert bad.returncode == 2 and "unknown part nope" in bad.stdout and "== overlap" not in bad.stdout
     # A budget smaller than every part's estimate skips them all (nothing is started).
-    short = subprocess.run(queue, cwd=root, env=env, capture_output=True, text=True)
+    short = subprocess.run(queue, cwd=ROOT, env=env, capture_output=True, text=True)
     assert short.returncode == 0
     assert short.stdout.count("skipped") == 5 and not list(tmp_path.iterdir())

@@ -124,7 +124,16 @@ def when_learning_select(learning, learn, state, zero_metrics, fields):
     return state.replace(**kept), tree_select(learning, metrics, zero_metrics)
 
 
-LEARN_GATES = ("cond", "select")
+LEARN_GATES = ("auto", "cond", "select")
+
+
+def resolve_learn_gate(gate: str, backend: str | None = None) -> str:
+    """``auto`` as the backend's better gate: ``cond`` on a CPU (the updates skipped before
+    learning starts are not computed), ``select`` on an accelerator (a conditional's predicate
+    would go to the host every iteration). Bit for bit the same values either way."""
+    if gate != "auto":
+        return gate
+    return "cond" if (backend or jax.default_backend()) == "cpu" else "select"
 
 
 def learn_if(learning, update, state, variant: TargetParams, key, num_updates: int, zero_metrics,
@@ -132,8 +141,10 @@ def learn_if(learning, update, state, variant: TargetParams, key, num_updates: i
     """``num_updates`` gradient updates (a scan of ``update(state, variant, key)``) when
     ``learning`` (an unbatched bool, so the ``lax.cond`` stays a real branch), else nothing;
     returns the state and the updates' mean metrics (``zero_metrics`` when skipped).
-    ``gate``: ``"cond"`` (:func:`when_learning`) or ``"select"`` (:func:`when_learning_select`
-    over ``select_fields``, the state fields ``update`` changes)."""
+    ``gate``: ``"cond"`` (:func:`when_learning`), ``"select"`` (:func:`when_learning_select`
+    over ``select_fields``, the state fields ``update`` changes) or ``"auto"``
+    (:func:`resolve_learn_gate`: the backend's better one)."""
+    gate = resolve_learn_gate(gate)
 
     def learn(s):
         s, m = jax.lax.scan(lambda s, k: update(s, variant, k), s, jax.random.split(key, num_updates))

@@ -31,6 +31,7 @@ from anstep_jax.agents.common import (
     chunk_metrics,
     learn_if,
     linear_schedule,
+    resolve_learn_gate,  # noqa: F401  (dqn.resolve_learn_gate: the gate --learn-gate auto picks)
     scan_iterations,
     strong_types,
     target_params,
@@ -71,7 +72,7 @@ class DQNConfig(RunConfig):
                          "(always compute the update, keep it once learning; no GPU host round trip "
                          "per iteration), cond (a lax.cond branch: skipped updates cost nothing, the "
                          "better choice on a CPU) or auto (cond on a CPU backend, select elsewhere); "
-                         "the same values either way", choices=("auto",) + LEARN_GATES)
+                         "the same values either way", choices=LEARN_GATES)
     eval_every: int = _f(25_000, "environment steps between greedy evaluations")
     steps: int = _f(500_000, "environment steps per seed")
 
@@ -141,15 +142,6 @@ def evaluate_discrete(env, policy_fn, key, num_episodes: int, max_steps: int):
     return jnp.mean(ret)
 
 
-def resolve_learn_gate(gate: str, backend: str | None = None) -> str:
-    """``--learn-gate auto`` as the backend's better gate: ``cond`` on a CPU (the updates skipped
-    before ``--learning-starts`` are not computed), ``select`` on an accelerator (a conditional's
-    predicate would go to the host every iteration). Bit for bit the same values either way."""
-    if gate != "auto":
-        return gate
-    return "cond" if (backend or jax.default_backend()) == "cpu" else "select"
-
-
 def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
     """Build the DQN trainer for ``config``.  ``window`` (default ``config.window``) lets several
     variants with different n share one program (the largest n sets it)."""
@@ -166,7 +158,6 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
         config.epsilon_start, config.epsilon_end, config.epsilon_fraction * config.steps
     )
     is_retrace = config.target == "retrace"
-    learn_gate = resolve_learn_gate(config.learn_gate)
     storage = env.obs_storage_dtype
     tx = optax.chain(
         optax.clip_by_global_norm(config.max_grad_norm) if config.max_grad_norm > 0 else optax.identity(),
@@ -291,7 +282,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
                               episode_return=ep_ret * (1.0 - ended))
 
         state, m = learn_if(it >= learning_start_iter, update, state, variant, k_upd,
-                            config.updates_per_iter, zero_update_metrics, gate=learn_gate,
+                            config.updates_per_iter, zero_update_metrics, gate=config.learn_gate,
                             select_fields=("params", "opt_state", "update_count"))
         # A select, not a lax.cond: on a GPU every conditional copies its predicate to the host and
         # waits for the stream to drain, once per iteration; the select is a few small elementwise
