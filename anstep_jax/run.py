@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from anstep_jax import sharding
-from anstep_jax.agents.common import TargetParams, Trainer, stack_variants
+from anstep_jax.agents.common import N_DISTRIBUTION_COLUMNS, TargetParams, Trainer, stack_variants
 from anstep_jax.config import ConfigError
 
 RUN_FILES = ("config.json", "metrics.csv", "summary.json", "curve.png")
@@ -53,7 +53,9 @@ RUN_DIRS = ("checkpoints", "tb")
 METRIC_COLUMNS = (
     "chunk", "env_steps", "seed", "variant", "eval_return", "train_return", "mean_n_effective",
     "mean_policy_age", "loss", "q_mean", "updates", "sps", "wall_s", "eval_env_steps",
-)  # eval_env_steps (last, added later): the env steps of the evaluated policy; absent in old runs
+    *N_DISTRIBUTION_COLUMNS,
+)  # added later, so absent in old runs: eval_env_steps (the env steps of the evaluated policy) and
+# the effective n's distribution (common.n_distribution: percentiles, fraction clipped)
 TIMING_COLUMNS = ("sps", "wall_s")  # the only columns that differ between identical runs
 # Fields that may change on --resume: they do not change what is computed.
 RESUME_MAY_CHANGE = {"resume", "overwrite", "progress", "out", "config", "keep", "checkpoint_every",
@@ -277,7 +279,10 @@ class _TensorBoard:
             step = int(r["env_steps"])
             if math.isfinite(float(r["eval_return"])):
                 w.add_scalar("eval_return", float(r["eval_return"]), int(r.get("eval_env_steps") or step))
-            for k in ("train_return", "mean_n_effective", "mean_policy_age", "loss", "q_mean"):
+            for k in ("train_return", "mean_n_effective", "mean_policy_age", "loss", "q_mean",
+                      *N_DISTRIBUTION_COLUMNS):
+                if r.get(k) in (None, ""):
+                    continue
                 v = float(r[k])
                 if math.isfinite(v):
                     w.add_scalar(k, v, step)
@@ -598,6 +603,10 @@ def run(
                 extra = ""
                 if "mean_n_effective" in metrics:
                     extra = f"n_eff {np.mean(metrics['mean_n_effective']):.2f}"
+                    if "n_effective_p10" in metrics:  # over all rows: lowest p10, highest p90
+                        lo, hi = np.asarray(metrics["n_effective_p10"]), np.asarray(metrics["n_effective_p90"])
+                        if np.isfinite(lo).any():
+                            extra += f" (p10-p90 {np.nanmin(lo):.0f}-{np.nanmax(hi):.0f})"
                 progress.end_chunk(int(np.max(np.asarray(metrics["env_steps"]))), rate,
                                    metrics["eval_return"], extra)
     except NonFiniteError:

@@ -13,7 +13,7 @@ import pytest
 from anstep_jax import targets
 from anstep_jax.agents import tabular
 from anstep_jax.analysis import decomposition as D
-from anstep_jax.analysis import fits, interfaces
+from anstep_jax.analysis import fits, interfaces, pipeline
 from anstep_jax.analysis import groundtruth as G
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -200,6 +200,28 @@ def test_sample_chunks_give_the_same_terms(snapshot):
     for name in whole:
         # float32 reassociation only (the residual is a difference of terms of size ~10)
         np.testing.assert_allclose(chunked[name], whole[name], rtol=1e-5, atol=1e-4, err_msg=name)
+
+
+def test_state_fields_are_read_by_name(snapshot):
+    """``measure_decomposition(state_field=..., next_state_field=...)`` reads the states from the
+    named buffer fields: the same states under other names give the same terms, and a buffer
+    without the named field fails by name."""
+    cfg, state = snapshot
+    model = interfaces.tabular_model(cfg)
+    settings = pipeline.AnalysisSettings.quick()
+    settings = dataclasses_replace(settings, batch_size=16, window=4, grid=(1, 4), k=2,
+                                   num_buckets=2)
+    data = dict(state.buffer.data)
+    renamed = dict(data, before=data.pop("env_state"), after=data.pop("next_env_state"))
+    buf = state.buffer.replace(data=renamed)
+    base, _, _ = pipeline.measure_decomposition(model, state.q, state.buffer, state.update_count,
+                                                settings)
+    named, _, _ = pipeline.measure_decomposition(model, state.q, buf, state.update_count, settings,
+                                                 state_field="before", next_state_field="after")
+    for name in base:
+        np.testing.assert_array_equal(named[name], base[name], err_msg=name)
+    with pytest.raises(KeyError, match="env_state"):
+        pipeline.measure_decomposition(model, state.q, buf, state.update_count, settings)
 
 
 def test_residual_matches_paper_formula_on_chain_with_exact_values():

@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from anstep_jax import buffer, targets
+from anstep_jax.agents.common import N_DISTRIBUTION_COLUMNS, TargetParams, n_distribution
 
 try:  # tests/ as a package, or tests/ on sys.path (pytest's default rootdir-less import)
     from tests import reference as ref
@@ -202,6 +203,43 @@ def test_sample_matches_reference(cfg, window, n_max, decay, extra_age):
     # 1024 uniform draws over at most 48 cells: every written (lane, slot) is hit
     # (miss probability below 1e-7 for any one example).
     assert set(seen) == set(rb.written())
+
+
+@SETTINGS
+@given(
+    cfg=buffers(),
+    window=st.sampled_from([3, 16]),
+    n_max=st.integers(1, 16),
+    decay=st.sampled_from([math.inf, 3.0, 40.0]),
+    extra_age=st.integers(0, 20),
+)
+def test_n_distribution_matches_reference(cfg, window, n_max, decay, extra_age):
+    """The metrics' distribution of effective n (percentiles, fraction cut by an episode end or
+    the write head) agree with the reference walk over the very windows the probe draws."""
+    num_lanes, capacity, num_adds, p_term, p_trunc, seed = cfg
+    state, rb = fill(num_lanes, capacity, *make_stream(seed, num_lanes, num_adds, p_term, p_trunc))
+    now = int(make_stream(seed, num_lanes, num_adds, p_term, p_trunc)[1][-1]) + extra_age
+    key = jax.random.PRNGKey(seed % 2**31)
+    variant = TargetParams(n_max=jnp.int32(n_max), decay=jnp.float32(decay))
+    got = n_distribution(state, key, window, now, variant, num_samples=256)
+    win = buffer.sample(state, key, 256, window, now, n_max=n_max, decay=decay)
+    cells = reference_cells(rb, window, now, n_max, decay)
+    c = (np.asarray(win.lane), np.asarray(win.start))
+    tie = cells["n_near_half"][c]  # float32 and Python may round a k + 0.5 differently
+    n_ref = np.where(tie, np.asarray(win.n), cells["n"][c])
+    chosen = np.array([ref.adaptive_n(a, n_max, decay) for a in cells["age"][c]])
+    chosen = np.where(tie, np.asarray(targets.adaptive_n(win.policy_age, n_max, decay)), chosen)
+    for q in (10, 50, 90):
+        assert float(got[f"n_effective_p{q}"]) == np.percentile(n_ref, q, method="nearest")
+    assert float(got["n_clipped_frac"]) == pytest.approx(np.mean(n_ref < chosen))
+    assert 1 <= float(got["n_effective_p10"]) <= float(got["n_effective_p90"]) <= min(n_max, window)
+
+
+def test_n_distribution_of_an_empty_buffer_is_nan():
+    variant = TargetParams(n_max=jnp.int32(4), decay=jnp.float32(math.inf))
+    got = n_distribution(empty(2, 4), jax.random.PRNGKey(0), 3, 0, variant)
+    assert set(got) == set(N_DISTRIBUTION_COLUMNS)
+    assert all(np.isnan(float(v)) for v in got.values())
 
 
 def test_empty_slots_never_sampled():

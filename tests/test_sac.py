@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from anstep_jax import buffer as buffer_lib
+from anstep_jax import targets
 from anstep_jax.agents import sac
 from anstep_jax.agents.common import TargetParams
 from anstep_jax.config import ConfigError
@@ -77,6 +78,23 @@ def test_tanh_gaussian_log_prob_matches_sampler_and_uniform_density():
     )
     assert abs(np.trapezoid(dens, xs) - 1.0) < 1e-3
     assert sac.uniform_log_prob(3) == pytest.approx(-3 * math.log(2))
+
+
+@pytest.mark.parametrize("log_std", [0.5, 1.0, 1.5, 2.0])
+def test_behaviour_log_prob_gives_fresh_data_ratio_one(log_std):
+    """The stored log mu is what Retrace's log pi recomputes from the stored action, so on data
+    of age 0 every trace ratio pi / mu is 1, however wide the policy; the sampler's exact density
+    is not (it drifts once tanh saturates in float32)."""
+    mean = jax.random.normal(jax.random.PRNGKey(2), (4096, 6))
+    log_std = jnp.full((4096, 6), log_std)
+    action, log_mu = sac.sample_behaviour(jax.random.PRNGKey(3), mean, log_std)
+    log_pi = sac.tanh_gaussian_log_prob(action, mean, log_std)
+    traces = targets.retrace_coefficients(log_pi, log_mu, 1.0)
+    np.testing.assert_array_equal(traces, 1.0)
+    sampled, exact = sac.sample_tanh_gaussian(jax.random.PRNGKey(3), mean, log_std)
+    np.testing.assert_array_equal(sampled, action)  # the same draw as the sampler's
+    if float(log_std[0, 0]) >= 1.5:  # the sampler's density would cut fresh traces
+        assert np.mean(np.asarray(targets.retrace_coefficients(log_pi, exact, 1.0)) < 0.9) > 0.2
 
 
 def test_obs_norm_matches_numpy():

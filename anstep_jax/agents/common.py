@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from anstep_jax import buffer as buffer_lib
+from anstep_jax import targets as targets_lib
 from anstep_jax.config import RunConfig
 
 
@@ -157,6 +159,31 @@ def learn_if(learning, update, state, variant: TargetParams, key, num_updates: i
     if gate != "cond":
         raise ValueError(f"gate must be one of {LEARN_GATES}, got {gate!r}")
     return when_learning(learning, learn, state, zero_metrics)
+
+
+N_PERCENTILES = (10, 50, 90)
+N_DISTRIBUTION_COLUMNS = tuple(f"n_effective_p{q}" for q in N_PERCENTILES) + ("n_clipped_frac",)
+
+
+def n_distribution(buffer: buffer_lib.BufferState, key: jax.Array, window: int, update_count,
+                   variant: TargetParams, num_samples: int = 1024) -> dict:
+    """The distribution of the effective n a learner update would use now (DESIGN.md: "report
+    its distribution in metrics"): ``num_samples`` windows drawn from ``buffer`` as an update
+    draws them, and of their effective n (paper Algorithm 1 with the episode end and the write
+    head clipped in) the 10th, 50th and 90th percentiles, ``n_effective_p10/p50/p90``, and
+    ``n_clipped_frac``, the fraction whose n of Eq. 7 the episode end or the write head cut.
+
+    A probe only: nothing trains on it, and drawn with its own ``key`` it leaves the run's
+    random numbers as they were. NaN while the buffer is empty."""
+    win = buffer_lib.sample(buffer, key, num_samples, window, update_count,
+                            n_max=variant.n_max, decay=variant.decay)
+    chosen = targets_lib.adaptive_n(win.policy_age, variant.n_max, variant.decay)
+    values = jnp.concatenate([
+        jnp.percentile(win.n, jnp.asarray(N_PERCENTILES), method="nearest").astype(jnp.float32),
+        jnp.mean((win.n < chosen).astype(jnp.float32))[None],
+    ])
+    values = jnp.where(buffer.size > 0, values, jnp.nan)
+    return {name: values[i] for i, name in enumerate(N_DISTRIBUTION_COLUMNS)}
 
 
 def chunk_metrics(m: dict, *, env_steps, updates, eval_return, finite_of, extra_means=(),

@@ -30,6 +30,7 @@ from anstep_jax.agents.common import (
     Trainer,
     chunk_metrics,
     learn_if,
+    n_distribution,
     linear_schedule,
     resolve_learn_gate,  # noqa: F401  (dqn.resolve_learn_gate: the gate --learn-gate auto picks)
     scan_iterations,
@@ -316,7 +317,9 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
                                         env.max_episode_steps)
         return state, chunk_metrics(m, env_steps=state.env_steps, updates=state.update_count,
                                     eval_return=eval_return,
-                                    finite_of=(state.params, m["loss"], m["q_mean"]))
+                                    finite_of=(state.params, m["loss"], m["q_mean"]),
+                                    **n_distribution(state.buffer, jax.random.fold_in(k_eval, 1),
+                                                     window, state.update_count, variant))
 
     return Trainer(
         config=config,

@@ -46,6 +46,7 @@ from anstep_jax.agents.common import (
     TargetParams,
     Trainer,
     chunk_metrics,
+    n_distribution,
     scan_iterations,
     strong_types,
     target_params,
@@ -253,6 +254,19 @@ def tanh_gaussian_log_prob(action, mean, log_std, eps: float = 1e-6):
     a = jnp.clip(action, -1.0 + eps, 1.0 - eps)
     u = jnp.arctanh(a)
     return jnp.sum(_normal_log_prob(u, mean, log_std) - jnp.log1p(-a * a), axis=-1)
+
+
+def sample_behaviour(key, mean, log_std):
+    """An action of the behaviour policy mu and the ``log mu(a)`` the buffer stores, [..., d] / [...].
+
+    ``log mu`` is :func:`tanh_gaussian_log_prob` of the stored action, the very function Retrace
+    applies to the same float32 action for ``log pi`` (Eq. 8's ratio ``pi / mu``), so data of
+    age 0 has ratio 1. The sampler's own log-density, exact in the pre-tanh ``u``, is not: once
+    ``tanh(u)`` comes within float32's reach of 1 (|u| above about 7, where the recomputation
+    clips) the two differ by nats, and with a wide policy (6-d, log std 1.5) half the fresh
+    traces would be cut below 0.9 (tested)."""
+    action, _ = sample_tanh_gaussian(key, mean, log_std)
+    return action, tanh_gaussian_log_prob(action, mean, log_std)
 
 
 def uniform_log_prob(action_dim: int) -> float:
@@ -606,7 +620,7 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
 
         def policy_act(_):
             mean, log_std = policy(state.params.actor, state.obs_norm, state.obs)
-            return sample_tanh_gaussian(k_act, mean, log_std)
+            return sample_behaviour(k_act, mean, log_std)
 
         action, log_mu = jax.lax.cond(warmup, random_act, policy_act, None)
         if lockstep:  # one batched step of the training envs and the evaluation envs
@@ -696,7 +710,9 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             eval_env_steps=eval_env_steps,
             finite_of=(state.params, m["loss"], m["q_mean"], m["actor_loss"]),
             extra_means=("actor_loss", "target_mean", "entropy"),
-            alpha=jnp.exp(state.params.log_alpha), target_net_evals=jnp.float32(target_evals))
+            alpha=jnp.exp(state.params.log_alpha), target_net_evals=jnp.float32(target_evals),
+            **n_distribution(state.buffer, jax.random.fold_in(k_eval, 1), window,
+                             state.update_count, variant))
         return state, metrics
 
     trainer = Trainer(

@@ -41,6 +41,7 @@ from anstep_jax.agents.common import (
     Trainer,
     chunk_metrics,
     learn_if,
+    n_distribution,
     linear_schedule,
     scan_iterations,
     target_params,
@@ -350,7 +351,9 @@ def make_trainer(config: TabularConfig, window: int | None = None) -> Trainer:
         state = state.replace(key=key)
         return state, chunk_metrics(m, env_steps=state.env_steps, updates=state.update_count,
                                     eval_return=evaluate(state.q, k_eval),
-                                    finite_of=(state.q, m["loss"], m["q_mean"]))
+                                    finite_of=(state.q, m["loss"], m["q_mean"]),
+                                    **n_distribution(state.buffer, jax.random.fold_in(k_eval, 1),
+                                                     window, state.update_count, variant))
 
     return Trainer(
         config=config,

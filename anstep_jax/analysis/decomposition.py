@@ -107,18 +107,18 @@ def fresh_trajectory_returns(rewards: Array, alive: Array, values: Array, gamma:
 
 
 @partial(jax.jit, static_argnames=("model", "batch_size", "window", "grid", "h", "k",
-                                   "next_state_field", "sample_chunk"))
+                                   "state_field", "next_state_field", "sample_chunk"))
 def error_terms(model: AnalysisModel, params, buf: buffer_lib.BufferState, update_count: Array,
                 key: Array, *, batch_size: int, window: int, grid: tuple[int, ...], h: int, k: int,
-                next_state_field: str = "next_env_state",
+                state_field: str = "env_state", next_state_field: str = "next_env_state",
                 sample_chunk: int | None = None) -> dict[str, Array]:
     """Per-sample errors of paper Sec. 4.1 for ``batch_size`` replayed samples.
 
     Args:
       model: the agent/simulator interface.
       params: the current agent parameters (pi and Q).
-      buf: the replay buffer; transitions must carry ``env_state`` (state before the step) and
-        ``next_state_field`` (the true next state before any auto-reset).
+      buf: the replay buffer; transitions must carry ``state_field`` (the state before the step)
+        and ``next_state_field`` (the true next state before any auto-reset).
       update_count: the learner's update counter now (policy age = this - insert step).
       window: N, the largest n analysed (total error for every n in 1..N).
       grid: the n values of the full decomposition (each needs an MC ground truth at s_n).
@@ -139,7 +139,7 @@ def error_terms(model: AnalysisModel, params, buf: buffer_lib.BufferState, updat
         raise ValueError(f"grid {grid} exceeds window {window}")
     k_win, k_q, k_v, k_off = jax.random.split(key, 4)
     win = analysis_windows(buf, k_win, batch_size, window, update_count)
-    s0 = buffer_lib.gather(buf, win, "env_state", 0)
+    s0 = buffer_lib.gather(buf, win, state_field, 0)
     a0 = buffer_lib.gather(buf, win, "action", 0)
     discounts = buffer_lib.discounts(win, model.gamma)
     reward_w = win.reward

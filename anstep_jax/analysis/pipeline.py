@@ -110,7 +110,8 @@ def measure_decomposition(model, params, buf, update_count, settings: AnalysisSe
     terms = dec_lib.error_terms(
         model, params, buf, update_count, jax.random.PRNGKey(settings.seed),
         batch_size=settings.batch_size, window=settings.window, grid=tuple(settings.grid), h=h,
-        k=settings.k, next_state_field=next_state_field, sample_chunk=settings.sample_chunk)
+        k=settings.k, state_field=state_field, next_state_field=next_state_field,
+        sample_chunk=settings.sample_chunk)
     terms = jax.tree.map(np.asarray, terms)
     edges = dec_lib.age_edges(terms["age"], settings.num_buckets)
     return terms, dec_lib.decompose(terms, edges), h
