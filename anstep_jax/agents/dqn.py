@@ -30,8 +30,8 @@ from anstep_jax.agents.common import (
     Trainer,
     chunk_metrics,
     learn_if,
-    n_distribution,
     linear_schedule,
+    n_distribution,
     resolve_learn_gate,  # noqa: F401  (dqn.resolve_learn_gate: the gate --learn-gate auto picks)
     scan_iterations,
     strong_types,
