@@ -24,9 +24,11 @@ shortest round-trip form, so the rows of both runs are identical too (except ``s
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import importlib.metadata
+import io
 import json
 import math
 import os
@@ -34,6 +36,7 @@ import platform
 import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -202,6 +205,70 @@ class _NoWriter:
 
     def close(self) -> None:
         pass
+
+
+@contextlib.contextmanager
+def _stderr_kept_on_success(settle_s: float = 0.5):
+    """Hold what is written to file descriptor 2 inside the block (C++ libraries included); pass
+    it on if the block succeeds, drop it if the block raises: orbax failing on an unreadable
+    checkpoint prints hundreds of lines of tensorstore tracebacks, which the one-line warning
+    replaces. After a failure it waits ``settle_s`` for callbacks still printing."""
+    sys.stderr.flush()
+    saved, saved_stream = os.dup(2), sys.stderr
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        sys.stderr = held_stream = io.StringIO()  # Python-level writes (sys.stderr may not be fd 2)
+        ok = False
+        try:
+            yield
+            ok = True
+        finally:
+            if not ok:
+                time.sleep(settle_s)
+            sys.stderr = saved_stream
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                held.seek(0)
+                text = held.read().decode(errors="replace") + held_stream.getvalue()
+                if text:
+                    saved_stream.write(text)
+
+
+def _quiet_reader(run_dir: Path):
+    """A read-only checkpoint manager, without the two warnings orbax logs for read-only ones."""
+    import logging
+
+    absl_logger = logging.getLogger("absl")
+    level = absl_logger.level
+    absl_logger.setLevel(logging.ERROR)
+    try:
+        return checkpoint_manager(run_dir, read_only=True)
+    finally:
+        absl_logger.setLevel(level)
+
+
+def _quiet_closed_event_loop() -> None:
+    """Drop the "Event loop is closed" tracebacks tensorstore prints, one per pending read, when
+    orbax gives up on an unreadable checkpoint (its callbacks outlive orbax's event loop and go
+    through ``sys.excepthook``); every other exception is printed as before."""
+    previous = sys.excepthook
+    if getattr(previous, "_anstep_quiet", False):
+        return
+
+    def hook(kind, value, tb):
+        if kind is RuntimeError and str(value) == "Event loop is closed":
+            return
+        previous(kind, value, tb)
+
+    hook._anstep_quiet = True
+    sys.excepthook = hook
+
+
+def _first_line(e: BaseException, limit: int = 160) -> str:
+    """``Type: first line of the message``, cut to ``limit`` characters (for one-line errors)."""
+    text = f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _fmt_value(x) -> Any:
@@ -497,6 +564,13 @@ def run(
             resumes = json.loads((out / "summary.json").read_text()).get("resumes", [])
         except (OSError, ValueError):
             resumes = []
+        ckpt_dir = out / "checkpoints"
+        if (not (ckpt_dir.is_dir() and any(p.name.isdigit() for p in ckpt_dir.iterdir()))
+                and _read_metrics(out, trainer.num_chunks + 1)):
+            raise ConfigError(
+                f"--resume: {out}/metrics.csv holds evaluations but {ckpt_dir} holds no "
+                "checkpoint to continue from (the run saved none yet, or they were deleted); nothing "
+                "was changed: --overwrite starts the run again")
     check_memory(trainer, rows_n, place, log)
     if jax.process_count() > 1:  # every process has checked --out before process 0 writes
         from jax.experimental import multihost_utils
@@ -528,13 +602,40 @@ def run(
     if config.resume:
         import orbax.checkpoint as ocp
 
-        step = manager.latest_step()
-        if step is not None:
-            place.check_checkpoint_rows(out, step)
-            abstract = place.abstract(jax.eval_shape(init_fn, keys, batch_variants))
-            state = with_empty(manager.restore(step, args=ocp.args.StandardRestore(without_empty(abstract))),
-                               abstract)
-            start_chunk = int(step)
+        _quiet_closed_event_loop()
+        saved = sorted(manager.all_steps(), reverse=True)
+        step, failed = None, []
+        abstract = place.abstract(jax.eval_shape(init_fn, keys, batch_variants)) if saved else None
+        for candidate in saved:  # the newest that restores; an older one is just as exact
+            reader = _quiet_reader(out)  # a fresh one each: a failed restore taints a manager
+            try:
+                with _stderr_kept_on_success():
+                    place.check_checkpoint_rows(out, candidate)
+                    restored = reader.restore(candidate,
+                                              args=ocp.args.StandardRestore(without_empty(abstract)))
+            except ConfigError:
+                raise
+            except Exception as e:  # noqa: BLE001 - orbax/tensorstore raise many kinds
+                failed.append(f"checkpoints/{candidate} ({type(e).__name__})")
+                log(f"warning: checkpoints/{candidate} could not be restored ({_first_line(e)}); "
+                    "trying an older one")
+                continue
+            finally:
+                reader.close()
+            state, step, start_chunk = with_empty(restored, abstract), candidate, int(candidate)
+            break
+        if saved and step is None:
+            raise ConfigError(f"--resume: no checkpoint of {out} could be restored "
+                              f"({', '.join(failed)}); nothing was changed")
+        if failed and writer:  # moved aside, not deleted: the run saves those steps again
+            manager.close()
+            aside = out / "checkpoints_unreadable"
+            aside.mkdir(exist_ok=True)
+            for candidate in saved[:len(failed)]:
+                target = aside / f"{candidate}-{time.strftime('%Y%m%dT%H%M%S')}"
+                os.replace(out / "checkpoints" / str(candidate), target)
+                log(f"moved the unreadable checkpoints/{candidate} to {target}")
+            manager = checkpoint_manager(out, config.keep)
         rows = _read_metrics(out, start_chunk)
         resumes.append(dict(from_checkpoint=step, at=time.strftime("%Y-%m-%dT%H:%M:%S")))
         log(f"resuming {config.out} from checkpoint {step} ({start_chunk}/{trainer.num_chunks} evaluations done)")

@@ -305,9 +305,68 @@ def test_resume_without_checkpoint_starts_over(tmp_path):
     out = tmp_path / "run"
     ref = fake_run(tmp_path / "ref")
     fake_run(out)
-    shutil.rmtree(out / "checkpoints")  # killed before the first checkpoint
+    # killed before the first evaluation: no checkpoint, and metrics.csv holds its header only
+    shutil.rmtree(out / "checkpoints")
+    header = (out / "metrics.csv").read_text().splitlines()[0]
+    (out / "metrics.csv").write_text(header + "\n")
     res = fake_run(out, resume=True)
     leaves_equal(jax.device_get(ref["state"]), jax.device_get(res["state"]))
+
+
+def test_resume_never_wipes_results_it_cannot_continue(tmp_path, fake_cli, capsys):
+    """Evaluations in metrics.csv but no checkpoint (deleted, or a run that checkpoints only at
+    the end): --resume refuses in one line and every file stays as it was."""
+    out = tmp_path / "run"
+    fake_run(out)
+    shutil.rmtree(out / "checkpoints")
+    before = snapshot(out)
+    assert fake_cli("--out", out, "--no-progress", "--resume") == 2
+    assert "no checkpoint to continue from" in one_line_error(capsys)
+    assert snapshot(out) == before
+
+
+def _spoil(step_dir: Path) -> None:
+    """Cut every data file of a checkpoint to 10 bytes (a disk error, a half-copied run)."""
+    for p in step_dir.rglob("*"):
+        if p.is_file() and "d" in p.relative_to(step_dir).parts:
+            with p.open("r+b") as fh:
+                fh.truncate(10)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # tensorstore
+def test_unreadable_checkpoint_falls_back_to_an_older_one(tmp_path, capsys):
+    """The newest checkpoint unreadable: the run resumes exactly from the one before (logged in
+    one line, no library traceback), and the unreadable one is moved aside, not deleted."""
+    ref = fake_run(tmp_path / "ref", checkpoint_every=1)
+    out = tmp_path / "run"
+    fake_run(out, checkpoint_every=1, keep=10)
+    for s in (5, 6):
+        shutil.rmtree(out / "checkpoints" / str(s))  # killed after checkpoint 4 ...
+    _spoil(out / "checkpoints" / "4")  # ... whose files were then damaged
+    capsys.readouterr()
+    res = run_lib.run("fake", FakeConfig(out=str(out), progress=False, resume=True,
+                                         checkpoint_every=1, keep=10), make_fake_trainer)
+    err = capsys.readouterr().err
+    assert "checkpoints/4 could not be restored" in err and "Traceback" not in err
+    assert res["resumes"][-1]["from_checkpoint"] == 3
+    assert [p.name.split("-")[0] for p in (out / "checkpoints_unreadable").iterdir()] == ["4"]
+    leaves_equal(jax.device_get(ref["state"]), jax.device_get(res["state"]))
+    assert learning_rows(tmp_path / "ref") == learning_rows(out)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # tensorstore
+def test_no_readable_checkpoint_changes_nothing(tmp_path, fake_cli, capsys):
+    out = tmp_path / "run"
+    fake_run(out, checkpoint_every=2, keep=2)
+    for s in (4, 6):
+        _spoil(out / "checkpoints" / str(s))
+    before = snapshot(out)
+    capsys.readouterr()
+    assert fake_cli("--out", out, "--no-progress", "--resume") == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert "no checkpoint of" in lines[-1] and "nothing was changed" in lines[-1]
+    assert len(lines) == 3  # a warning per checkpoint tried, then the error
+    assert snapshot(out) == before
 
 
 def test_keep_and_summary_name_checkpoint(tmp_path):
