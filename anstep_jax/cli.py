@@ -182,7 +182,9 @@ def _print_final(summary) -> None:
     for label, finals in summary["final_return_by_variant"].items():
         a = np.asarray(finals, float)
         print(f"| {label} | {len(a)} | {summary['env_steps']} | {a.mean():.1f} +- {a.std():.1f} |")
-    print(f"wall {summary['wall_s']:.0f} s, {summary['sps'] or 0:,.0f} env steps/s over all seeds")
+    rate = (f"{summary['sps']:,.0f} env steps/s over all seeds" if summary.get("sps") else
+            "no steps/s (it is timed after the first chunk, which includes compiling)")
+    print(f"wall {summary['wall_s']:.0f} s, {rate}")
 
 
 def _demo_main(args) -> int:

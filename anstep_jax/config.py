@@ -115,13 +115,23 @@ class RunConfig:
     # ----------------------------------------------------------------------------------------
     @property
     def iters_per_eval(self) -> int:
-        """Iterations (one vector-env step each) between evaluations."""
+        """Iterations (one vector-env step each) between evaluations; a run shorter than
+        ``--eval-every`` is one chunk of ``--steps`` (one evaluation, at its end)."""
+        if self.steps < self.eval_every:
+            return max(1, math.ceil(self.steps / self.num_envs))
         return max(1, self.eval_every // self.num_envs)
 
     @property
     def num_evals(self) -> int:
-        """Evaluation points (chunks) in the run; the run covers num_evals * eval_every steps."""
+        """Evaluation points (chunks) in the run; the run covers :attr:`planned_steps`, ``--steps``
+        rounded up to whole chunks."""
         return max(1, math.ceil(self.steps / (self.iters_per_eval * self.num_envs)))
+
+    @property
+    def planned_steps(self) -> int:
+        """Environment steps per seed the run really takes: whole chunks of ``iters_per_eval``
+        vector steps, so ``--steps`` rounded up to a multiple of ``iters_per_eval * num_envs``."""
+        return self.num_evals * self.iters_per_eval * self.num_envs
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -572,6 +572,10 @@ def run(
                 "checkpoint to continue from (the run saved none yet, or they were deleted); nothing "
                 "was changed: --overwrite starts the run again")
     check_memory(trainer, rows_n, place, log)
+    planned = trainer.num_chunks * trainer.steps_per_chunk
+    if planned != config.steps and writer:
+        log(f"note: the run takes {planned:,} env steps per seed, --steps {config.steps:,} rounded up "
+            f"to whole evaluation chunks ({trainer.num_chunks} x {trainer.steps_per_chunk:,})")
     if jax.process_count() > 1:  # every process has checked --out before process 0 writes
         from jax.experimental import multihost_utils
 

@@ -559,3 +559,18 @@ def test_sigterm_records_interrupted_and_resumes(tmp_path):
     assert summary["status"] == "interrupted", summary
     assert signal.getsignal(signal.SIGTERM) is before  # the handler is put back
     assert "--resume" in summary["message"] or "before the first checkpoint" in summary["message"]
+
+
+@pytest.mark.parametrize(("steps", "eval_every", "chunks", "planned"), [
+    (60, 10, 6, 60),      # whole chunks: as asked
+    (7, 10, 1, 8),        # shorter than --eval-every: one chunk (whole vector steps)
+    (30, 25, 2, 48),      # rounded up to whole chunks of 12 vector steps
+])
+def test_steps_are_whole_chunks_and_a_short_run_is_one(tmp_path, steps, eval_every, chunks, planned):
+    config = FakeConfig(steps=steps, eval_every=eval_every)
+    assert (config.num_evals, config.planned_steps) == (chunks, planned)
+    lines = []
+    res = run_lib.run("fake", FakeConfig(out=str(tmp_path / "r"), progress=False, steps=steps,
+                                         eval_every=eval_every), make_fake_trainer, log=lines.append)
+    assert res["env_steps"] == planned
+    assert any("rounded up" in line for line in lines) == (planned > steps)
