@@ -84,7 +84,13 @@ def config_from_args(cls, args: argparse.Namespace):
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if hasattr(args, f.name)}
     values = {}
     if given.get("config"):
-        values.update(load_file(given["config"]))
+        data = load_file(given["config"])
+        if {"agent", "variants"} & set(data) or isinstance(data.get("config"), dict):
+            raise ConfigError(
+                f"--config {given['config']} is a sweep file (agent / config / variants): run it with "
+                f"python experiments/sweep.py {given['config']} --out DIR")
+        data.pop("config", None)  # a file naming a file: the one given on the command line counts
+        values.update(data)
     values.update(given)
     return from_dict(cls, values)
 

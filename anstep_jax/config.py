@@ -177,8 +177,22 @@ def from_dict(cls, values: dict[str, Any]):
     return cfg
 
 
+def _number_text(value: Any) -> Any:
+    """``"1e6"`` as 1000000.0: YAML 1.1 (PyYAML) reads an exponent without a dot as a string."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
 def _coerce(name: str, value: Any, default: Any) -> Any:
     flag = "--" + name.replace("_", "-")
+    if isinstance(default, (int, float)) and not isinstance(default, bool):
+        if not (isinstance(default, float) and isinstance(value, str)
+                and value.lower() in ("inf", "infinity")):
+            value = _number_text(value)
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise ConfigError(f"{flag} must be true or false, got {value!r}")

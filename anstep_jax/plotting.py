@@ -70,6 +70,15 @@ def plot_curves(run_dirs, png_path, title: str = "", prefix_runs: bool = True) -
     return png_path
 
 
+def iqm(x) -> float:
+    """Interquartile mean: the mean of the middle half of the sorted values, the 25% trimmed mean
+    (``scipy.stats.trim_mean(x, 0.25)``; Agarwal et al. 2021); all of them for fewer than 4."""
+    x = np.sort(np.asarray(x, np.float64).ravel())
+    n = len(x)
+    lo, hi = int(np.floor(0.25 * n)), int(np.ceil(0.75 * n))
+    return float(x[lo:hi].mean()) if hi > lo else float(x.mean())
+
+
 def final_table(run_dirs) -> list[dict]:
     """One row per (run, variant): final eval return mean, 95% CI, IQM, area under the curve."""
     rows = []
@@ -80,12 +89,10 @@ def final_table(run_dirs) -> list[dict]:
                 continue
             final = mat[:, -1]
             lo, hi = bootstrap_ci(final[:, None])
-            q25, q75 = np.percentile(final, [25, 75])
-            iqm = final[(final >= q25) & (final <= q75)].mean()
             auc = np.trapezoid(mat.mean(axis=0), steps) / max(steps[-1] - steps[0], 1) if len(steps) > 1 else float(final.mean())
             rows.append(dict(run=str(run_dir), variant=variant, seeds=mat.shape[0],
                              env_steps=int(steps[-1]), final_mean=float(final.mean()),
-                             ci_low=float(lo[0]), ci_high=float(hi[0]), iqm=float(iqm),
+                             ci_low=float(lo[0]), ci_high=float(hi[0]), iqm=iqm(final),
                              auc=float(auc)))
     return rows
 

@@ -25,11 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 
-def iqm(x: np.ndarray) -> float:
-    x = np.sort(np.asarray(x, np.float64).ravel())
-    n = len(x)
-    lo, hi = int(np.floor(0.25 * n)), int(np.ceil(0.75 * n))
-    return float(x[lo:hi].mean()) if hi > lo else float(x.mean())
+iqm = plotting.iqm  # one definition for make_results and anstep compare
 
 
 def task_parts(task_dir: Path) -> list[Path]:

@@ -116,9 +116,9 @@ def main(argv=None) -> int:
         if args.only:
             spec = select_variants(spec, args.only.split(","))
         overrides = {**parse_sets(args.set), "out": args.out, "resume": args.resume, "overwrite": args.overwrite}
-        if args.steps:
+        if args.steps is not None:
             overrides["steps"] = args.steps
-        if args.seeds:
+        if args.seeds is not None:
             overrides["seeds"] = args.seeds
         agent, mod, base, variants, window = build(spec, overrides)
         from anstep_jax import run as run_lib

@@ -474,6 +474,8 @@ def test_resume_needs_a_run(tmp_path, fake_cli, capsys):
         ("list.yaml", "- 1\n- 2\n", "mapping"),
         ("type.json", '{"steps": "many"}', "integer"),
         ("value.yaml", "seeds: 0\n", "--seeds must be >= 1"),
+        ("half.yaml", "steps: 2.55e1\n", "--steps must be an integer"),
+        ("sweep.yaml", "agent: fake\nconfig: {steps: 40}\nvariants: []\n", "is a sweep file"),
     ],
 )
 def test_bad_config_file_exits_2(tmp_path, fake_cli, capsys, name, text, needle):
@@ -496,6 +498,11 @@ def test_good_config_files(tmp_path, fake_cli, capsys):
         )
         cfg = json.loads((out / "config.json").read_text())["config"]
         assert (cfg["steps"], cfg["seeds"], cfg["lr"]) == (40, 3, 0.05)  # flags beat the file
+    # YAML 1.1 reads "4e1" (an exponent without a dot) as a string: taken as the number it spells
+    (tmp_path / "e.yaml").write_text("steps: 4e1\nlr: 5e-2\n")
+    assert fake_cli("--config", tmp_path / "e.yaml", "--out", tmp_path / "e", "--no-progress") == 0
+    cfg = json.loads((tmp_path / "e" / "config.json").read_text())["config"]
+    assert (cfg["steps"], cfg["lr"]) == (40, 0.05)
 
 
 # ---------------------------------------------------------------------------- tensorboard, progress

@@ -7,8 +7,12 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from anstep_jax import plotting
 from anstep_jax import run as run_lib
 from anstep_jax.config import ConfigError, load_file
 from tests.test_run import fake_run
@@ -165,3 +169,14 @@ def test_bad_set_exits_2_before_writing(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("sweep: error:"), err
     assert not (tmp_path / "r").exists()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=40))
+def test_iqm_is_the_25_percent_trimmed_mean(values):
+    """One IQM for make_results and ``anstep compare`` (they used to disagree, and compare gave
+    NaN for 2 seeds): the mean of the middle half, scipy's trim_mean(x, 0.25)."""
+    scipy_stats = pytest.importorskip("scipy.stats")
+    want = float(scipy_stats.trim_mean(np.asarray(values, np.float64), 0.25))
+    assert plotting.iqm(values) == pytest.approx(want, rel=1e-9, abs=1e-9)
+    assert make_results.iqm is plotting.iqm
