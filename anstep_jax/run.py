@@ -265,6 +265,19 @@ def _quiet_closed_event_loop() -> None:
     sys.excepthook = hook
 
 
+def _n_summary(metrics) -> str:
+    """The progress line's effective n: the mean over the chunk's updates (all rows; absent
+    before learning starts) and, from the buffer probe, the lowest p10 and highest p90 of the rows."""
+    parts = []
+    if "mean_n_effective" in metrics and np.max(np.asarray(metrics.get("updates", 1))) > 0:
+        parts.append(f"n_eff {np.mean(metrics['mean_n_effective']):.2f}")
+    if "n_effective_p10" in metrics:
+        lo, hi = np.asarray(metrics["n_effective_p10"]), np.asarray(metrics["n_effective_p90"])
+        if np.isfinite(lo).any():
+            parts.append(f"n p10-p90 {np.nanmin(lo):.0f}-{np.nanmax(hi):.0f}")
+    return ", ".join(parts)
+
+
 def _first_line(e: BaseException, limit: int = 160) -> str:
     """``Type: first line of the message``, cut to ``limit`` characters (for one-line errors)."""
     text = f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"
@@ -705,15 +718,8 @@ def run(
                 last_saved = done
             if progress:
                 rate = timing["steps_timed"] / timing["timed_s"] if timing["timed_s"] > 0 else None
-                extra = ""
-                if "mean_n_effective" in metrics:
-                    extra = f"n_eff {np.mean(metrics['mean_n_effective']):.2f}"
-                    if "n_effective_p10" in metrics:  # over all rows: lowest p10, highest p90
-                        lo, hi = np.asarray(metrics["n_effective_p10"]), np.asarray(metrics["n_effective_p90"])
-                        if np.isfinite(lo).any():
-                            extra += f" (p10-p90 {np.nanmin(lo):.0f}-{np.nanmax(hi):.0f})"
                 progress.end_chunk(int(np.max(np.asarray(metrics["env_steps"]))), rate,
-                                   metrics["eval_return"], extra)
+                                   metrics["eval_return"], _n_summary(metrics))
     except NonFiniteError:
         _finish(ctx, rows, last_saved, status, message)
         raise

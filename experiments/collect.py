@@ -1,7 +1,7 @@
 """Copy the small files of a finished run (metrics.csv, summary.json, config.json) into
 docs/results/<suite>/<task>/ so the results table can be rebuilt without rerunning.
 
-    python experiments/collect.py runs/minatar/breakout minatar breakout
+    python experiments/collect.py runs/minatar/breakout minatar Breakout-MinAtar   # TASK: the env id
     python experiments/collect.py runs/sac/hopper_retrace sac hopper retrace   # a second program
 
 A fourth argument PART puts the run in ``<task>/<part>/``: a task whose variants ran as several
@@ -37,6 +37,9 @@ def main(argv=None) -> int:
     for name in ("metrics.csv", "summary.json", "config.json"):
         if (run_dir / name).exists():
             shutil.copy2(run_dir / name, dest / name)
+        elif (dest / name).exists():  # a previous run's file would be read as this run's
+            (dest / name).unlink()
+            print(f"removed {dest / name}: {run_dir} has none (git still holds the old one)")
     print(f"copied {run_dir} -> {dest}")
     return 0
 

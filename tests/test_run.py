@@ -581,3 +581,15 @@ def test_steps_are_whole_chunks_and_a_short_run_is_one(tmp_path, steps, eval_eve
                                          eval_every=eval_every), make_fake_trainer, log=lines.append)
     assert res["env_steps"] == planned
     assert any("rounded up" in line for line in lines) == (planned > steps)
+
+
+def test_progress_n_summary():
+    """The progress line's n: no mean before any update (it would read 0), the probe's spread
+    (lowest p10, highest p90 over the rows) whenever the buffer holds data."""
+    before = dict(updates=np.array([0, 0]), mean_n_effective=np.array([0.0, 0.0]),
+                  n_effective_p10=np.array([2.0, 1.0]), n_effective_p90=np.array([8.0, 6.0]))
+    assert run_lib._n_summary(before) == "n p10-p90 1-8"
+    after = dict(before, updates=np.array([5, 5]), mean_n_effective=np.array([3.0, 4.0]))
+    assert run_lib._n_summary(after) == "n_eff 3.50, n p10-p90 1-8"
+    empty = dict(after, n_effective_p10=np.array([np.nan]), n_effective_p90=np.array([np.nan]))
+    assert run_lib._n_summary(empty) == "n_eff 3.50"

@@ -142,6 +142,22 @@ def test_collect_refuses_paths_as_names(tmp_path, capsys):
     assert collect.main([str(tmp_path / "nothing"), "sac", "x"]) == 2
 
 
+def test_collect_drops_a_previous_runs_summary(tmp_path, monkeypatch, capsys):
+    """Re-collecting a run that has no summary.json (killed before writing it) must not leave the
+    previous run's summary beside the new metrics."""
+    monkeypatch.setattr(collect, "ROOT", tmp_path)
+    first, second = tmp_path / "first", tmp_path / "second"
+    _write_part(first, {"n=1": [1.0]}, wall=1.0)
+    _write_part(second, {"n=1": [2.0]}, wall=2.0)
+    (second / "summary.json").unlink()
+    assert collect.main([str(first), "sac", "hopper"]) == 0
+    assert collect.main([str(second), "sac", "hopper"]) == 0
+    dest = tmp_path / "docs" / "results" / "sac" / "hopper"
+    assert not (dest / "summary.json").exists()
+    assert (dest / "metrics.csv").read_text() == (second / "metrics.csv").read_text()
+    assert "removed" in capsys.readouterr().out
+
+
 def test_only_selects_variants_and_names_unknown_ones():
     spec = load_file(ROOT / "experiments" / "configs" / "sac_hopper.yaml")
     small = sweep.select_variants(spec, ["n=1", "adaptive"])

@@ -167,7 +167,7 @@ N_DISTRIBUTION_COLUMNS = tuple(f"n_effective_p{q}" for q in N_PERCENTILES) + ("n
 
 def n_distribution(buffer: buffer_lib.BufferState, key: jax.Array, window: int, update_count,
                    variant: TargetParams, num_samples: int = 1024) -> dict:
-    """The distribution of the effective n a learner update would use now (DESIGN.md: "report
+    """The distribution of the effective n a learner update would use now (docs/design.md: "report
     its distribution in metrics"): ``num_samples`` windows drawn from ``buffer`` as an update
     draws them, and of their effective n (paper Algorithm 1 with the episode end and the write
     head clipped in) the 10th, 50th and 90th percentiles, ``n_effective_p10/p50/p90``, and
