@@ -50,6 +50,8 @@ def tiny_config(**kw):
         (dict(batch_size=128), "exceeds --buffer-size"),
         (dict(updates_per_iter=0), "updates-per-iter"),
         (dict(tau=0.0), "tau"),
+        (dict(update_stream=1), "needs --overlap-updates"),
+        (dict(update_stream=-1, overlap_updates=True), "update-stream must be >= 0"),
     ],
 )
 def test_config_errors(kw, match):
@@ -277,9 +279,11 @@ def test_pendulum_learns():
 
 # ------------------------------------------------------------------------------- lockstep eval
 def test_lockstep_eval_needs_a_whole_episode_per_chunk():
-    with pytest.raises(ConfigError, match="eval-lockstep needs --eval-every >= num_envs"):
-        tiny_config(eval_lockstep=True, eval_every=398).validate()  # 2 envs x 200 steps
-    tiny_config(eval_lockstep=True, eval_every=400).validate()
+    with pytest.raises(ConfigError, match="eval-lockstep needs --eval-every"):
+        tiny_config(eval_lockstep=True, eval_every=398, steps=800).validate()  # 2 envs x 200 steps
+    with pytest.raises(ConfigError, match="got chunks of 40 env steps"):  # a run of one short chunk
+        tiny_config(eval_lockstep=True, eval_every=400, steps=40).validate()
+    tiny_config(eval_lockstep=True, eval_every=400, steps=800).validate()
 
 
 def test_lockstep_eval_equals_sequential_eval_of_the_chunk_start_policy():
@@ -362,9 +366,7 @@ def _close(a, b):
 def test_overlapped_iteration_learns_from_the_replay_up_to_the_previous_step():
     """``overlap_updates``: acting and the env step are the ordinary iteration's; the updates add
     the previous iteration's transition (``pending``) and then make what ``learn`` makes of that
-    replay; this step's transition becomes the next ``pending``. The updates are one computation
-    (``compute_on``, a stream of its own on a GPU) whose outputs are the learner, the replay and
-    the metrics."""
+    replay; this step's transition becomes the next ``pending``."""
     cfg = tiny_config(updates_per_iter=2, overlap_updates=True)
     over, plain = sac.make_learner(cfg), sac.make_learner(tiny_config(updates_per_iter=2))
     tr = over.trainer
@@ -397,10 +399,15 @@ def test_overlapped_iteration_learns_from_the_replay_up_to_the_previous_step():
         return [e for e in eqns if e.primitive.name == "compute_on"
                 and e.params["compute_type"] == sac.UPDATE_STREAM]
 
-    calls = on_stream(over)
+    # The stream annotation is opt-in (--update-stream N; it aborted XLA's GPU compiler on jax
+    # 0.11.2): with it the updates are one compute_on computation whose outputs are the learner,
+    # the replay and the metrics; without it, and in the ordinary iteration, there is none.
+    streamed = sac.make_learner(tiny_config(updates_per_iter=2, overlap_updates=True,
+                                            update_stream=1))
+    calls = on_stream(streamed)
     outs = jax.tree.leaves(({f: getattr(state, f) for f in sac.LEARNER_FIELDS}, state.buffer))
     assert len(calls) == 1 and len(calls[0].outvars) == len(outs) + len(sac.UPDATE_METRICS)
-    assert on_stream(plain) == []
+    assert on_stream(over) == [] and on_stream(plain) == []
 
 
 def test_overlapped_first_iteration_adds_and_learns_nothing():
@@ -424,7 +431,7 @@ def test_overlapped_chunk_copies_no_replay_storage_and_keeps_the_annotation():
     and the chunk's scan into the lowered program. (The CPU is a proxy: a GPU build may differ.)"""
     import re
 
-    cfg = tiny_config(updates_per_iter=2, overlap_updates=True, buffer_size=256)
+    cfg = tiny_config(updates_per_iter=2, overlap_updates=True, update_stream=1, buffer_size=256)
     tr = sac.make_trainer(cfg)
     state = jax.jit(tr.init)(jax.random.PRNGKey(0), tr.variant)
     text = jax.jit(tr.run_chunk, donate_argnums=0).lower(state, tr.variant, 0).compile().as_text()

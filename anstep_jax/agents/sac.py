@@ -64,7 +64,7 @@ UPDATE_METRICS = ("loss", "actor_loss", "q_mean", "alpha", "entropy", "target_me
                   "policy_age")
 # The state fields an update changes (the learner); everything else belongs to acting and replay.
 LEARNER_FIELDS = ("params", "target_critic", "actor_opt", "critic_opt", "alpha_opt", "update_count")
-# The CUDA stream of the overlapped updates (SACConfig.overlap_updates); 0 is XLA's default stream.
+# The CUDA stream ``--update-stream 1`` names (SACConfig.update_stream); 0 is XLA's default stream.
 UPDATE_STREAM = "gpu_stream:1"
 
 
@@ -116,11 +116,13 @@ class SACConfig(RunConfig):
     overlap_updates: bool = _f(False, "run each iteration's gradient updates beside its env step "
                                "instead of after it: they learn from the replay and observation "
                                "normaliser up to the previous iteration (acting is unchanged; "
-                               "the first iteration learns nothing), so nothing orders the two, "
-                               "and they carry a GPU stream annotation: with XLA_FLAGS="
-                               "--xla_gpu_experimental_stream_annotation=true XLA may run them on "
-                               "a second CUDA stream (whether they overlap the simulator step "
-                               "is not yet measured)")
+                               "the first iteration learns nothing), so nothing orders the two "
+                               "and XLA's scheduler may interleave them (see --update-stream)")
+    update_stream: int = _f(0, "with --overlap-updates: 0 leaves the updates on XLA's default "
+                            "stream; N > 0 annotates them for CUDA stream N (jax compute_on; needs "
+                            "XLA_FLAGS=--xla_gpu_experimental_stream_annotation=true). The "
+                            "annotation aborted XLA's GPU compiler on jax 0.11.2 (H100, "
+                            "2026-12-14: hlo_computation.cc:185 param_no check), so it is opt-in")
     store_env_state: bool = _f(False, "also store the gymnax env state before each step and the "
                                "true state after it (before any auto-reset) in replay, for "
                                "anstep_jax.analysis (gymnax envs only; training is unchanged)")
@@ -132,6 +134,9 @@ class SACConfig(RunConfig):
             raise ConfigError(f"--store-env-state is only supported for gymnax envs, not {self.env!r}")
         if self.episode_length < 1:
             raise ConfigError(f"--episode-length must be >= 1, got {self.episode_length}")
+        if self.update_stream < 0 or (self.update_stream > 0 and not self.overlap_updates):
+            raise ConfigError(f"--update-stream must be >= 0 and needs --overlap-updates, got "
+                              f"{self.update_stream}")
         if self.reset_every < 0:
             raise ConfigError(f"--reset-every must be >= 0, got {self.reset_every}")
         if self.eval_lockstep:
@@ -139,9 +144,9 @@ class SACConfig(RunConfig):
                        else envs_lib.make_env(self.env).max_episode_steps)
             if self.iters_per_eval < episode:
                 raise ConfigError(
-                    f"--eval-lockstep needs --eval-every >= num_envs * episode length = "
-                    f"{self.num_envs * episode} (a whole evaluation episode within each chunk), "
-                    f"got {self.eval_every}")
+                    f"--eval-lockstep needs --eval-every (and --steps) >= num_envs * episode "
+                    f"length = {self.num_envs * episode} (a whole evaluation episode within each "
+                    f"chunk), got chunks of {self.iters_per_eval * self.num_envs} env steps")
         validate_replay(self)
         if not self.lr > 0:
             raise ConfigError(f"--lr must be > 0, got {self.lr}")
@@ -600,7 +605,10 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
                                     zero_update_metrics, LEARNER_FIELDS)
         return {f: getattr(s, f) for f in LEARNER_FIELDS}, s.buffer, m
 
-    overlapped_updates = on_stream(learner_updates) if config.overlap_updates else None
+    overlapped_updates = None
+    if config.overlap_updates:
+        overlapped_updates = (on_stream(learner_updates, f"gpu_stream:{config.update_stream}")
+                              if config.update_stream > 0 else learner_updates)
 
     def iteration(state: SACState, variant: TargetParams, it):
         key, k_act, k_env, k_upd = jax.random.split(state.key, 4)
