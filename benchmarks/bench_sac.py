@@ -303,9 +303,11 @@ def main(argv=None):
     p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,adaptive,ours_more,floor,seeds,updates,overlap")
     p.add_argument("--order", default="floor,ours,brax,ours_more,seeds,updates",
                    help="comma list: the order the parts run in (cheap, most informative first); "
-                        "'overlap' (not in the default) runs ours n=1 with SACConfig.overlap_updates, "
-                        "whose updates use a second CUDA stream only under XLA_FLAGS="
-                        "--xla_gpu_experimental_stream_annotation=true")
+                        "'overlap' (not in the default) runs ours n=1 with SACConfig.overlap_updates "
+                        "(updates on XLA's default stream), 'overlap_stream' the same with "
+                        "update_stream=1 (a second CUDA stream only under XLA_FLAGS="
+                        "--xla_gpu_experimental_stream_annotation=true; it aborted XLA's GPU "
+                        "compiler on jax 0.11.2)")
     p.add_argument("--seed-steps", type=int, default=None, help="steps of the 1-vs-8-seed comparison")
     p.add_argument("--reset-every", type=int, default=16,
                    help="also run ours n=1 with SACConfig.reset_every=K (brax tasks; 0: skip the row)")
@@ -370,9 +372,13 @@ def main(argv=None):
     def part_adaptive():  # the adaptive row of ours_more alone
         add(run_ours(a, "ours adaptive (n_max 32)" + tag, target="adaptive", **lock))
 
-    def part_overlap():  # SACConfig.overlap_updates; a second stream needs XLA_FLAGS (see the help)
+    def part_overlap():  # SACConfig.overlap_updates on the default stream
         add(run_ours(a, "ours n=1, updates beside the env step" + tag, target="nstep", n=1,
                      overlap_updates=True, **lock))
+
+    def part_overlap_stream():  # the same, annotated for a second stream (needs XLA_FLAGS)
+        add(run_ours(a, "ours n=1, updates beside the env step, stream 1" + tag, target="nstep",
+                     n=1, overlap_updates=True, update_stream=1, **lock))
 
     def part_floor():
         add(run_floor(a))
@@ -400,7 +406,7 @@ def main(argv=None):
         add(run_update_costs(a))
 
     parts = dict(brax=part_brax, ours=part_ours, adaptive=part_adaptive, ours_more=part_ours_more,
-                 floor=part_floor, overlap=part_overlap,
+                 floor=part_floor, overlap=part_overlap, overlap_stream=part_overlap_stream,
                  seeds=part_seeds, updates=part_updates)
     order = [x for x in a.order.split(",") if x]
     unknown = sorted((skip | set(order)) - set(parts))

@@ -5,11 +5,14 @@
 # by the device's limit still brings back the parts before it.
 #   BUDGET_S=560 bash benchmarks/gpu_queue.sh     # after the prefix of ../shared/gpu/prefix.txt
 # Parts (estimates on an H100, compile included):
-#   dqn_cartpole  ~110 s  issue 4: n = 1 beside the reference, CartPole, 1 and 16 seeds
-#   overlap       ~280 s  issue 5: SAC --overlap-updates against the simulator alone (0.9 goal)
-#   base          ~180 s  issue 5: the same SAC run without overlap (the overlap's speed-up)
-#   dqn_breakout  ~200 s  issue 4: the Breakout-MinAtar rows of the first part
+#   overlap       ~280 s  issue 5: SAC --overlap-updates (default stream) and the same run
+#                         without overlap, no XLA_FLAGS (the simulator-alone floor: session 9)
+#   base          ~180 s  issue 5: the SAC run without overlap, stream-annotation flag on
+#   dqn_cartpole  ~110 s  issue 4: n = 1 beside the reference, CartPole, 1 and 16 seeds (session 9)
+#   dqn_breakout  ~200 s  issue 4: the Breakout-MinAtar rows of the part above (session 9)
 #   overlap_cb    ~300 s  issue 5: overlap with CUDA-graph command buffers as well
+# (Session 9 ran dqn_cartpole, base and dqn_breakout; overlap aborted in XLA's compiler with the
+# stream annotation, which is now opt-in: --update-stream.)
 # PARTS="overlap base" picks and orders them.
 set -u
 START=$(date +%s); BUDGET=${BUDGET_S:-560}
@@ -19,7 +22,7 @@ part() {  # part NAME ESTIMATE_S COMMAND...: run COMMAND with T (seconds it may 
   if [ "$(left)" -lt "$need" ]; then echo "== $name skipped: needs ~${need} s, $(left) s left"; return; fi
   echo "== $name ($(left) s left)"; T=$(( $(left) - 5 )) "$@"
 }
-ALL="dqn_cartpole overlap base dqn_breakout overlap_cb"
+ALL="overlap base dqn_cartpole dqn_breakout overlap_cb"
 for p in ${PARTS:-$ALL}; do  # every name checked before anything runs
   case " $ALL " in *" $p "*) ;; *) echo "unknown part $p (parts: $ALL)"; exit 2 ;; esac
 done
@@ -27,7 +30,7 @@ for p in ${PARTS:-$ALL}; do
   case $p in
     dqn_cartpole) part $p 110 bash -c 'T_TARGETS=0 T_DQN=$T ROUNDS=1 DQN_ENVS=CartPole-v1 DQN_TAG=dqn_cartpole bash benchmarks/gpu_next.sh' ;;
     dqn_breakout) part $p 200 bash -c 'T_TARGETS=0 T_DQN=$T ROUNDS=1 DQN_ENVS=Breakout-MinAtar DQN_TAG=dqn_breakout bash benchmarks/gpu_next.sh' ;;
-    overlap) part $p 280 bash -c 'SETTINGS=stream ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
+    overlap) part $p 280 bash -c 'SETTINGS=none ORDER=overlap,ours T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
     base) part $p 180 bash -c 'SETTINGS=stream ORDER=ours TAG=_base T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
   esac

@@ -9,7 +9,9 @@
 # can only overlap those waits if they are already queued, so the second setting also turns on
 # CUDA-graph command buffers (one launch for a whole update loop, and while loops kept on the
 # device where XLA can).
-#   SETTINGS="stream" bash benchmarks/gpu_sac_overlap.sh   # one setting only
+#   SETTINGS="stream" bash benchmarks/gpu_sac_overlap.sh   # one setting only ("none": no XLA_FLAGS)
+# The overlap row's updates carry no stream annotation unless bench_sac's part is overlap_stream
+# (SACConfig.update_stream=1): the annotation aborted XLA's GPU compiler on jax 0.11.2 (session 9).
 #   ORDER=ours TAG=_base ...   # other parts into sac_<setting>_base (a second call does not overwrite the first)
 #   T_SEEDS=300 ... adds 1 vs 8 seeds (lockstep evaluation) at the end
 set -u
@@ -19,6 +21,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$M/device.txt"
 . benchmarks/xla_flags.sh  # CB, STREAM
 for setting in ${SETTINGS:-stream stream+cb}; do
   case $setting in
+    none) flags="" ;;
     stream) flags="$STREAM" ;;
     stream+cb) flags="$STREAM $CB" ;;
     *) echo "unknown setting $setting"; exit 2 ;;
