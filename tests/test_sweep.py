@@ -52,6 +52,8 @@ def test_sac_suite_covers_the_issue():
         if spec["agent"] != "sac":
             continue
         env = spec["config"]["env"]
+        if env == "Pendulum-v1":  # the gymnax quick check (sac_pendulum.yaml), not an MJX task
+            continue
         for v in spec["variants"]:
             labels.setdefault(env, set()).add(v["label"])
             if v["target"] == "adaptive":
