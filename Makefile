@@ -24,8 +24,11 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# An earlier demo run is kept: a later `make run` writes runs/demo-<time>/ beside it.
 run: $(STAMP)
-	$(BIN)/anstep demo --out runs/demo --overwrite
+	@out=runs/demo; if [ -e $$out ]; then out=runs/demo-$$(date +%Y%m%d-%H%M%S); \
+	  echo "runs/demo holds an earlier run (kept); writing $$out"; fi; \
+	  $(BIN)/anstep demo --out $$out
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
