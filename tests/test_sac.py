@@ -51,6 +51,7 @@ def tiny_config(**kw):
         (dict(updates_per_iter=0), "updates-per-iter"),
         (dict(tau=0.0), "tau"),
         (dict(update_stream=1), "needs --overlap-updates"),
+        (dict(target="retrace", soft_nstep=True), "soft-nstep is for the nstep and adaptive"),
         (dict(update_stream=-1, overlap_updates=True), "update-stream must be >= 0"),
     ],
 )
@@ -151,10 +152,14 @@ def _params(parts, key, obs_dim=3, act_dim=1):
     )
 
 
-def test_nstep_target_equals_hand_computation():
-    cfg = tiny_config(n_max=4)
+@pytest.mark.parametrize("soft", [False, True])
+def test_nstep_target_equals_hand_computation(soft):
+    """Eq. 1 with the soft V(s_n); with ``soft_nstep`` also -alpha log mu at window steps k >= 1."""
+    cfg = tiny_config(n_max=4, soft_nstep=soft)
     parts = sac.build(cfg)
     buf = _tiny_buffer()
+    log_mu = np.random.default_rng(7).normal(-1.0, 0.5, buf.data["log_mu"].shape).astype(np.float32)
+    buf = buf.replace(data=dict(buf.data, log_mu=jnp.asarray(log_mu)))
     params = _params(parts, jax.random.PRNGKey(2))
     target_critic = parts.critic_net.init(
         jax.random.PRNGKey(3), jnp.zeros((1, 3)), jnp.zeros((1, 1))
@@ -184,7 +189,8 @@ def test_nstep_target_equals_hand_computation():
         g, disc = 0.0, 1.0
         for k in range(n[b]):
             s = slots[b, k]
-            g += disc * data["reward"][0, s]
+            bonus = -alpha * data["log_mu"][0, s] if (soft and k > 0) else 0.0
+            g += disc * (data["reward"][0, s] + bonus)
             disc *= GAMMA * (1.0 - data["terminated"][0, s])
         expected.append(g + disc * v[b])
         # The window stops at the episode end: termination at slot 3, truncation at slot 6.

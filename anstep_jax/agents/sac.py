@@ -118,6 +118,11 @@ class SACConfig(RunConfig):
                                "normaliser up to the previous iteration (acting is unchanged; "
                                "the first iteration learns nothing), so nothing orders the two "
                                "and XLA's scheduler may interleave them (see --update-stream)")
+    soft_nstep: bool = _f(False, "n-step / adaptive targets: add the entropy bonus "
+                          "-alpha log mu(a_k|s_k) to the reward of every window step after the "
+                          "first (a soft n-step return, with the behaviour's stored log-probability: "
+                          "one read of the replay, no network evaluation). Off: the bonus only in "
+                          "V(s_n), as docs/design.md fixes the target")
     update_stream: int = _f(0, "with --overlap-updates: 0 leaves the updates on XLA's default "
                             "stream; N > 0 annotates them for CUDA stream N (jax compute_on; needs "
                             "XLA_FLAGS=--xla_gpu_experimental_stream_annotation=true). The "
@@ -134,6 +139,9 @@ class SACConfig(RunConfig):
             raise ConfigError(f"--store-env-state is only supported for gymnax envs, not {self.env!r}")
         if self.episode_length < 1:
             raise ConfigError(f"--episode-length must be >= 1, got {self.episode_length}")
+        if self.soft_nstep and self.target == "retrace":
+            raise ConfigError("--soft-nstep is for the nstep and adaptive targets (Retrace's "
+                              "V(s_k) terms already carry the entropy bonus)")
         if self.update_stream < 0 or (self.update_stream > 0 and not self.overlap_updates):
             raise ConfigError(f"--update-stream must be >= 0 and needs --overlap-updates, got "
                               f"{self.update_stream}")
@@ -354,8 +362,12 @@ def build(config: SACConfig, window: int | None = None) -> SACParts:
     def nstep_from_noise(eps, params, target_critic, obs_norm, buf, win, alpha):
         boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
         v, _ = soft_value_from_noise(eps, params, target_critic, obs_norm, boot_obs, alpha)
-        scaled = win.replace(reward=config.reward_scale * win.reward)
-        return buffer_lib.nstep_target(buf, scaled, config.gamma, v)
+        reward = config.reward_scale * win.reward
+        if config.soft_nstep:  # -alpha log mu(a_k|s_k) at the window steps after the first
+            log_mu = buffer_lib.gather_window(buf, win, "log_mu")  # [B, T]
+            later = jnp.arange(reward.shape[1])[None, :] > 0
+            reward = reward - jnp.where(later, alpha * log_mu, 0.0)
+        return buffer_lib.nstep_target(buf, win.replace(reward=reward), config.gamma, v)
 
     def retrace_noise(key, batch, window):
         k_w, k_b = jax.random.split(key)
