@@ -181,18 +181,17 @@ def _number_text(value: Any) -> Any:
     """``"1e6"`` as 1000000.0: YAML 1.1 (PyYAML) reads an exponent without a dot as a string."""
     if isinstance(value, str):
         try:
-            return float(value)
+            number = float(value)  # "inf" and "infinity" too
         except ValueError:
             return value
+        return value if math.isnan(number) else number  # "nan" stays text: not a number
     return value
 
 
 def _coerce(name: str, value: Any, default: Any) -> Any:
     flag = "--" + name.replace("_", "-")
     if isinstance(default, (int, float)) and not isinstance(default, bool):
-        if not (isinstance(default, float) and isinstance(value, str)
-                and value.lower() in ("inf", "infinity")):
-            value = _number_text(value)
+        value = _number_text(value)
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise ConfigError(f"{flag} must be true or false, got {value!r}")
@@ -204,8 +203,6 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
             raise ConfigError(f"{flag} must be an integer, got {value!r}")
         return int(value)
     if isinstance(default, float):
-        if isinstance(value, str) and value.lower() in ("inf", "infinity"):
-            return math.inf
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{flag} must be a number, got {value!r}")
         return float(value)
