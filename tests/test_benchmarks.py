@@ -90,4 +90,33 @@ def test_gpu_scripts_parse_and_the_queue_checks_before_running(tmp_path):
     # A budget smaller than every part's estimate skips them all (nothing is started).
     short = subprocess.run(queue, cwd=ROOT, env=env, capture_output=True, text=True)
     assert short.returncode == 0
-    assert short.stdout.count("skipped") == 5 and not list(tmp_path.iterdir())
+    parts = next(line for line in (ROOT / "benchmarks" / "gpu_queue.sh").read_text().splitlines()
+                 if line.startswith("ALL=")).split("=", 1)[1].strip('"').split()
+    assert len(parts) >= 8
+    assert short.stdout.count("skipped") == len(parts) and not list(tmp_path.iterdir())
+
+
+def test_busy_time_is_the_union_of_intervals():
+    busy_ns = load("profile_program").busy_ns
+    assert busy_ns([]) == 0
+    assert busy_ns([(0, 10), (5, 12), (20, 25), (21, 22)]) == 12 + 5
+    rng = __import__("random").Random(0)
+    for _ in range(50):
+        iv = [(s, s + rng.randint(0, 6)) for s in (rng.randint(0, 40) for _ in range(rng.randint(1, 8)))]
+        covered = {t for s, e in iv for t in range(s, e)}  # unit cells [t, t + 1)
+        assert busy_ns(iv) == len(covered)
+
+
+def test_profile_program_summarises_a_traced_chunk(tmp_path):
+    cfg = str(ROOT / "experiments" / "configs" / "cartpole.yaml")
+    assert load("profile_program").main(["--config", cfg, "--quick", "--only", "n=1", "--set", "seeds=1",
+                                         "--chunk-steps", "600", "--out", str(tmp_path)]) == 0
+    prof = json.loads((tmp_path / "profile.json").read_text())
+    assert prof["meta"]["rows"] == 1 and prof["meta"]["iterations"] > 0
+    assert prof["lines"] and all(ln["events"] > 0 and ln["busy_ms"] <= ln["span_ms"] + 1e-6 for ln in prof["lines"])
+    assert (tmp_path / "program.hlo.txt.gz").stat().st_size > 0 and not (tmp_path / "trace").exists()
+
+
+def test_profile_program_bad_override_fails_before_compiling(tmp_path, capsys):
+    assert load("profile_program").main(["--set", "num_envs=0", "--out", str(tmp_path / "never")]) == 2
+    assert "--num-envs must be >= 1" in capsys.readouterr().err and not (tmp_path / "never").exists()
