@@ -306,10 +306,11 @@ def test_fit_flags_unidentified_decay():
 
 
 # ------------------------------------------------------------------------------ the notebook
-def test_notebook_executes(tmp_path):
+@pytest.mark.parametrize("name", ["analysis", "targets", "results"])
+def test_notebook_executes(tmp_path, name):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
-    nb = nbformat.read(ROOT / "notebooks" / "analysis.ipynb", as_version=4)
+    nb = nbformat.read(ROOT / "notebooks" / f"{name}.ipynb", as_version=4)
     client = nbclient.NotebookClient(
         nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
     )
