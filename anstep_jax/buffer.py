@@ -93,11 +93,20 @@ def _take(x: Array, lane: Array, slot: Array) -> Array:
     One 1-D gather at ``lane * capacity + slot`` from the storage flattened by a free reshape,
     rather than a 2-D (lane, slot) gather: half the index data to build and read.  Falls back to
     the 2-D gather where the flat index would overflow int32.
+
+    The index is materialised (``optimization_barrier``) before the gather: otherwise XLA's GPU
+    fusion may inline the whole index computation, random draws included, into the gather's
+    consumer and recompute it for every element read. It did in the MinAtar program, where the
+    bootstrap observations' gather fused into the conv's patch concatenation
+    (``[rows, 128, 8, 8, 36]``): one kernel re-ran the threefry hash per element and took 440 us of
+    the iteration's 780 (H200, ``benchmarks/profile_program.py``). Values are unchanged.
     """
     lanes, capacity = x.shape[:2]
     if lanes * capacity > jnp.iinfo(jnp.int32).max:
+        lane, slot = jax.lax.optimization_barrier(jnp.broadcast_arrays(lane, slot))
         return x[lane, slot]
-    return x.reshape((lanes * capacity,) + x.shape[2:])[lane * capacity + slot]
+    flat = jax.lax.optimization_barrier(lane * capacity + slot)
+    return x.reshape((lanes * capacity,) + x.shape[2:])[flat]
 
 
 def _wrap(raw: Array, capacity: int, window: int) -> Array:
