@@ -450,6 +450,21 @@ def test_add_is_an_in_place_update():
     assert not big_copies, big_copies
 
 
+
+def test_every_read_index_is_materialised_before_its_gather():
+    """Each read of the storage (sample's window fields, gather, gather_window) takes its index
+    through an optimization barrier, so XLA cannot fuse the index computation (random draws
+    included) into the gather's consumer and recompute it per element read: on the GPU that cost
+    the MinAtar program 440 of its 780 us per iteration (benchmarks/RESULTS.md, session 10)."""
+    state = buffer.add(buffer.init(example(), 2, 16), jax.tree.map(
+        lambda x: jnp.ones((2,) + x.shape, x.dtype), example()), 0)
+
+    def reads(key):
+        win = buffer.sample(state, key, 8, 4, 1, n_max=4, decay=2.0)
+        return buffer.gather_bootstrap(state, win), buffer.gather_window(state, win, "obs"), win.reward
+
+    jaxpr = str(jax.make_jaxpr(reads)(jax.random.PRNGKey(0)))
+    assert jaxpr.count("optimization_barrier") >= jaxpr.count(" gather[") > 0
 def test_add_without_advance_is_a_no_op_even_when_full():
     """``advance=False`` (traced) changes nothing: not the head slot's data or stamp (which, in a
     full buffer, is the oldest live transition), not pos or size; ``advance=True`` traced is the
