@@ -14,8 +14,9 @@
 #   profile_minatar ~60 s issue 8: a profiler trace of one chunk of the 24-row Breakout program
 #                         (kernels per iteration, device busy fraction, top kernels) and its HLO
 #   minatar_cb    ~100 s  issue 8: the Breakout program's rate without and with command buffers
-#   profile_sac   ~150 s  issue 5: the same trace for SAC n = 1, 1 seed (100-step episodes so a
-#                         lockstep chunk is 100 iterations; the cost per iteration is unchanged)
+#   profile_sac   ~200 s  issue 5: the same trace for SAC n = 1, 1 seed (50-step episodes so a
+#                         lockstep chunk is 50 iterations; the cost per iteration is unchanged;
+#                         session 10's try at 100 iterations ran past 165 s)
 # (Session 9 ran dqn_cartpole, base and dqn_breakout; overlap aborted in XLA's compiler with the
 # stream annotation, which is now opt-in: --update-stream.)
 # PARTS="overlap base" picks and orders them.
@@ -39,7 +40,7 @@ for p in ${PARTS:-$ALL}; do
     base) part $p 180 bash -c 'SETTINGS=stream ORDER=ours TAG=_base T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
     profile_minatar) part $p 60 bash -c 'timeout $T python benchmarks/profile_program.py --chunk-steps 20000 --out $OUT/profile_minatar > $OUT/profile_minatar.log 2>&1; echo "  rc=$?"; head -n 12 $OUT/profile_minatar.log' ;;
     minatar_cb) part $p 100 bash -c '. benchmarks/xla_flags.sh; for s in default cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_minatar.py --values matmul --chunk-steps 50000 --chunks 2 --out $OUT/minatar_$s > $OUT/minatar_$s.log 2>&1; echo "  $s rc=$?"; tail -n 3 $OUT/minatar_$s.log; done' ;;
-    profile_sac) part $p 150 bash -c 'timeout $T python benchmarks/profile_program.py --config experiments/configs/sac_halfcheetah.yaml --only n=1 --set seeds=1 --set episode_length=100 --chunk-steps 12800 --out $OUT/profile_sac > $OUT/profile_sac.log 2>&1; echo "  rc=$?"; head -n 12 $OUT/profile_sac.log' ;;
+    profile_sac) part $p 200 bash -c 'timeout $T python benchmarks/profile_program.py --config experiments/configs/sac_halfcheetah.yaml --only n=1 --set seeds=1 --set episode_length=50 --chunk-steps 6400 --out $OUT/profile_sac > $OUT/profile_sac.log 2>&1; echo "  rc=$?"; head -n 12 $OUT/profile_sac.log' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
   esac
 done

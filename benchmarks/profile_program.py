@@ -133,17 +133,18 @@ def main(argv=None) -> int:
     compile_s = time.perf_counter() - t
     with gzip.open(out / "program.hlo.txt.gz", "wt") as f:
         f.write(compiled.as_text())
-    state, m = chunk_fn(state, batch, 0)
+    # Run the compiled object itself: calling chunk_fn would compile the program a second time.
+    state, m = compiled(state, batch, 0)
     jax.block_until_ready(m)
     t = time.perf_counter()
-    state, m = chunk_fn(state, batch, 1)
+    state, m = compiled(state, batch, 1)
     jax.block_until_ready(m)
     untraced_s = time.perf_counter() - t
     trace_dir = out / "trace"
     shutil.rmtree(trace_dir, ignore_errors=True)
     with jax.profiler.trace(str(trace_dir)):
         t = time.perf_counter()
-        state, m = chunk_fn(state, batch, 2)
+        state, m = compiled(state, batch, 2)
         jax.block_until_ready(m)
         traced_s = time.perf_counter() - t
     paths = glob.glob(str(trace_dir / "**" / "*.xplane.pb"), recursive=True)
