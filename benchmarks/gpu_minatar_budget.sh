@@ -7,7 +7,8 @@
 #   STEPS=1000000 WAIT=560 bash benchmarks/gpu_minatar_budget.sh     # after the prefix
 # Exploration anneals over EPS_STEPS env steps (default 100k, Young & Tian's schedule and that of
 # the 5M configs), whatever STEPS is. Checkpoints are off (a 24-row checkpoint is 1.9-4.6 GB).
-# Then, here: python experiments/collect.py <files_at>/minatar_<game> minatar <Game>-MinAtar
+# Then, here: unpack minatar_budget.tgz into DIR and run, per game,
+#   python experiments/collect.py DIR/minatar_<game> minatar <Game>-MinAtar
 set -u
 FINAL_OUT=$OUT; RES=/tmp/res_budget; rm -rf $RES; mkdir -p $RES
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false

@@ -38,7 +38,6 @@ import bench_minatar  # noqa: E402
 import sweep  # noqa: E402
 from anstep_jax.config import ConfigError, load_file  # noqa: E402
 
-QUICK = dict(buffer_size=2_000, learning_starts=500, eval_episodes=2, seeds=2)
 
 
 def busy_ns(intervals: list[tuple[float, float]]) -> float:
@@ -53,7 +52,7 @@ def busy_ns(intervals: list[tuple[float, float]]) -> float:
 
 
 def summarise_trace(path: str, iterations: int, top: int = 25) -> list[dict]:
-    """Per line of every non-host plane: event count (and per iteration), summed and union
+    """Per line of every plane but the metadata ones (device streams and host threads): event count (and per iteration), summed and union
     durations, the traced span, and the ``top`` event names by summed duration."""
     from jax.profiler import ProfileData
 
@@ -118,15 +117,14 @@ def main(argv=None) -> int:
         if a.only:
             spec = sweep.select_variants(spec, a.only.split(","))
         chunk_steps = min(a.chunk_steps, 2_000) if a.quick else a.chunk_steps
-        overrides = dict(QUICK if a.quick else {}, **sweep.parse_sets(a.set), eval_every=chunk_steps,
+        overrides = dict(bench_minatar.QUICK if a.quick else {}, **sweep.parse_sets(a.set), eval_every=chunk_steps,
                          steps=chunk_steps * 4, out=str(out / "unused"))  # the traced chunk is not the last
-        sweep.build(spec, overrides)  # validates before anything compiles
+        base = sweep.build(spec, overrides)[2]  # validates before anything compiles
     except ConfigError as e:
         print(f"profile_program: error: {e}", file=sys.stderr)
         return 2
     chunk_fn, state, batch, rows, spc = bench_minatar.build_program(spec, overrides)
-    num_envs = sweep.build(spec, overrides)[2].num_envs
-    iterations = -(-spc // num_envs)
+    iterations = -(-spc // base.num_envs)
     out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     compiled = chunk_fn.lower(state, batch, 0).compile()
