@@ -36,8 +36,8 @@ for p in (ROOT, ROOT / "benchmarks", ROOT / "experiments"):
 
 import bench_minatar  # noqa: E402
 import sweep  # noqa: E402
-from anstep_jax.config import ConfigError, load_file  # noqa: E402
 
+from anstep_jax.config import ConfigError, load_file  # noqa: E402
 
 
 def busy_ns(intervals: list[tuple[float, float]]) -> float:
