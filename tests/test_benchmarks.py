@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import subprocess
 
 import pytest
@@ -100,7 +101,7 @@ def test_busy_time_is_the_union_of_intervals():
     busy_ns = load("profile_program").busy_ns
     assert busy_ns([]) == 0
     assert busy_ns([(0, 10), (5, 12), (20, 25), (21, 22)]) == 12 + 5
-    rng = __import__("random").Random(0)
+    rng = random.Random(0)
     for _ in range(50):
         iv = [(s, s + rng.randint(0, 6)) for s in (rng.randint(0, 40) for _ in range(rng.randint(1, 8)))]
         covered = {t for s, e in iv for t in range(s, e)}  # unit cells [t, t + 1)
