@@ -83,9 +83,11 @@ def suite_section(suite_dir: Path) -> str:
             if r["part"] in seen:
                 continue
             seen.add(r["part"])
-            names = ", ".join(x["variant"] for x in rows if x["part"] == r["part"])
+            variants = [x["variant"] for x in rows if x["part"] == r["part"]]
+            names = ", ".join(variants)
             if r["wall_s"]:
-                lines.append(f"\n{names}: wall {r['wall_s']:.0f} s for all of them in one program"
+                together = "for all of them in one program" if len(variants) > 1 else "in its own program"
+                lines.append(f"\n{names}: wall {r['wall_s']:.0f} s {together}"
                              + (f", {r['sps']:,.0f} env steps/s over all rows" if r["sps"] else "")
                              + (f" ({r['device']})" if r["device"] else ""))
             elif r["device"]:
