@@ -131,7 +131,7 @@ def main(argv=None) -> int:
     compile_s = time.perf_counter() - t
     with gzip.open(out / "program.hlo.txt.gz", "wt") as f:
         f.write(compiled.as_text())
-    # Run the compiled object itself: calling chunk_fn would compile the program a second time.
+    # Run the compiled object itself: calling chunk_fn would trace and lower the program again.
     state, m = compiled(state, batch, 0)
     jax.block_until_ready(m)
     t = time.perf_counter()
