@@ -12,11 +12,16 @@ the real run pays between evaluations).  Reported: env steps/s over all rows, an
     python benchmarks/bench_minatar.py --out DIR                       # GPU, the real config
     python benchmarks/bench_minatar.py --out DIR --quick               # CPU, tiny
     python benchmarks/bench_minatar.py --field num_envs --values 10,32 --out DIR
+    python benchmarks/bench_minatar.py --field index_barrier --values on,off --out DIR
+
+``index_barrier`` is not a config field: ``off`` builds the program with ``buffer._take`` as it
+was before session 10 (no ``optimization_barrier`` on the read index), the baseline of that fix.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import sys
@@ -30,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from anstep_jax import buffer as buffer_lib  # noqa: E402
 from anstep_jax.agents.common import stack_variants  # noqa: E402
 from anstep_jax.config import ConfigError, load_file  # noqa: E402
 
@@ -37,6 +43,14 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import sweep  # noqa: E402
 
 QUICK = dict(buffer_size=2_000, learning_starts=500, eval_episodes=2, seeds=2)
+
+
+def _take_without_barrier(x, lane, slot):
+    """``buffer._take`` without its ``optimization_barrier``: the baseline of ``index_barrier=off``."""
+    lanes, capacity = x.shape[:2]
+    if lanes * capacity > jnp.iinfo(jnp.int32).max:
+        return x[lane, slot]
+    return x.reshape((lanes * capacity,) + x.shape[2:])[lane * capacity + slot]
 
 
 def build_program(spec: dict, overrides: dict):
@@ -52,6 +66,17 @@ def build_program(spec: dict, overrides: dict):
     return chunk_fn, state, batch, rows, trainer.steps_per_chunk
 
 
+@contextlib.contextmanager
+def _barrier_setting(value: str):
+    saved = buffer_lib._take
+    if value == "off":
+        buffer_lib._take = _take_without_barrier
+    try:
+        yield
+    finally:
+        buffer_lib._take = saved
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(ROOT / "experiments" / "configs" / "minatar_breakout.yaml"))
@@ -65,21 +90,28 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         spec = load_file(a.config)
-        values = [sweep.parse_value(v, f"--values {v!r}") for v in a.values.split(",")]
+        barrier = a.field == "index_barrier"
+        if barrier:
+            values = a.values.split(",")
+            if not set(values) <= {"on", "off"}:
+                raise ConfigError(f"--values {a.values!r}: index_barrier takes on and off")
+        else:
+            values = [sweep.parse_value(v, f"--values {v!r}") for v in a.values.split(",")]
         chunk_steps = min(a.chunk_steps, 2_000) if a.quick else a.chunk_steps
         common = dict(QUICK if a.quick else {}, eval_every=chunk_steps,
                       steps=chunk_steps * (a.chunks + 1), out=str(Path(a.out) / "unused"))
         # Validate every setting before compiling any.
         for v in values:
-            sweep.build(spec, {**common, a.field: v})
+            sweep.build(spec, common if barrier else {**common, a.field: v})
     except ConfigError as e:
         print(f"bench_minatar: error: {e}", file=sys.stderr)
         return 2
     programs, first_s = {}, {}
     for v in values:
         t = time.perf_counter()
-        chunk_fn, state, batch, rows, spc = build_program(spec, {**common, a.field: v})
-        state, _ = chunk_fn(state, batch, 0)
+        with _barrier_setting(str(v) if barrier else "on"):
+            chunk_fn, state, batch, rows, spc = build_program(spec, common if barrier else {**common, a.field: v})
+            state, _ = chunk_fn(state, batch, 0)  # traced and compiled here, under the setting
         jax.block_until_ready(state)
         first_s[str(v)] = time.perf_counter() - t
         programs[str(v)] = [chunk_fn, state, batch]
