@@ -65,9 +65,30 @@ def test_bench_minatar_times_each_setting_of_a_field(tmp_path):
         assert r["rows"] == 2 * 3 and r["sps_all_rows"] > 0 and len(r["chunk_s"]) == 1
 
 
+def test_bench_minatar_index_barrier_baseline_is_patched_in_and_out(tmp_path):
+    from anstep_jax import buffer as buffer_lib
+
+    library_take = buffer_lib._take
+    cfg = str(ROOT / "experiments" / "configs" / "cartpole.yaml")
+    bench = load("bench_minatar")
+    assert bench.main(["--config", cfg, "--quick", "--field", "index_barrier", "--values", "on,off",
+                       "--chunk-steps", "600", "--chunks", "1", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "bench_minatar.json").read_text())["rows"]
+    assert [r["value"] for r in rows] == ["on", "off"]
+    assert buffer_lib._take is library_take  # the baseline's patch does not outlive its build
+    # the baseline reads the same values as the library's read
+    x = buffer_lib.jnp.arange(24.0).reshape(2, 4, 3)
+    lane, slot = buffer_lib.jnp.array([1, 0, 1]), buffer_lib.jnp.array([3, 2, 0])
+    assert (bench._take_without_barrier(x, lane, slot) == library_take(x, lane, slot)).all()
+
+
 def test_bench_minatar_bad_setting_fails_before_compiling(tmp_path, capsys):
     assert load("bench_minatar").main(["--values", "xla,fft", "--out", str(tmp_path / "never")]) == 2
     assert "conv" in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()
+    assert load("bench_minatar").main(["--field", "index_barrier", "--values", "on,maybe",
+                                       "--out", str(tmp_path / "never")]) == 2
+    assert "index_barrier takes on and off" in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
 
 
