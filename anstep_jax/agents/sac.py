@@ -648,8 +648,9 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), state.env_state, ev.env_state)
             both_action = jnp.concatenate(
                 [to_env_action(action), deterministic_action(ev.actor, ev.obs_norm, ev.obs)])
-            both, both_st = jax.vmap(env.step)(jax.random.split(k_env, num_envs + num_eval), both,
-                                               both_action)
+            step_keys = jax.random.split(k_env, num_envs + num_eval)
+            train_keys = step_keys[:num_envs]
+            both, both_st = jax.vmap(env.step)(step_keys, both, both_action)
             def split(tree):  # (training rows, evaluation rows)
                 return (jax.tree.map(lambda x: x[:num_envs], tree),
                         jax.tree.map(lambda x: x[num_envs:], tree))
@@ -658,8 +659,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             ret, alive = first_episode_return(ev.episode_return, ev.alive, est)
             ev = ev.replace(env_state=eval_env_state, obs=est.obs, episode_return=ret, alive=alive)
         else:
-            env_state, st = jax.vmap(env.step)(jax.random.split(k_env, num_envs), state.env_state,
-                                               to_env_action(action))
+            train_keys = jax.random.split(k_env, num_envs)
+            env_state, st = jax.vmap(env.step)(train_keys, state.env_state, to_env_action(action))
         if env.refresh_starts is not None:  # pooled resets: the reset physics every K-th step only
             keys = jax.random.split(jax.random.fold_in(k_env, 1), num_envs)
             env_state = jax.lax.cond(it % config.reset_every == 0,
@@ -671,9 +672,9 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             log_mu=log_mu,
         )
         if store_state:
-            # The same key split as gymnax's auto-resetting step, so this is the very s_{t+1}.
-            nxt = jax.vmap(raw_step)(jax.random.split(k_env, num_envs), state.env_state,
-                                     to_env_action(action))
+            # The training rows' keys of the auto-resetting step above (lockstep or not), so this
+            # is the very s_{t+1} of a stochastic step too.
+            nxt = jax.vmap(raw_step)(train_keys, state.env_state, to_env_action(action))
             transition.update(env_state=state.env_state, next_env_state=nxt)
         if config.overlap_updates:  # added by the next iteration's updates
             buf = buf_upd
