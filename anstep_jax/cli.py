@@ -250,8 +250,11 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"anstep: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("anstep: interrupted; continue with the same command and --resume", file=sys.stderr)
+    except KeyboardInterrupt as e:
+        from anstep_jax.run import RunInterrupted
+
+        hint = str(e) if isinstance(e, RunInterrupted) else "interrupted before training started; nothing to resume"
+        print(f"anstep: {hint}", file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001
         from anstep_jax.run import NonFiniteError

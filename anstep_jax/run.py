@@ -69,6 +69,21 @@ class NonFiniteError(RuntimeError):
     """Training produced NaN/inf; the last good checkpoint is kept (CLI exit code 3)."""
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """A run stopped by Ctrl-C or SIGTERM after recording ``status: interrupted``; its message
+    says how to go on: ``--resume`` where a checkpoint was saved, ``--overwrite`` where none was."""
+
+
+def interrupted_message(last_saved: int | None, evaluations_total: int) -> str:
+    """What a user can do after an interrupt, given the newest saved checkpoint (or None)."""
+    if last_saved:
+        return (f"interrupted; continue with the same command and --resume (from checkpoints/"
+                f"{last_saved}, {last_saved} of {evaluations_total} evaluations)")
+    return ("interrupted before the first checkpoint, so --resume has nothing to continue from: "
+            "the same command with --overwrite starts again (checkpoint_every N saves every N "
+            "evaluations; 0, the default, only at the end)")
+
+
 @dataclass(frozen=True)
 class Variant:
     """A labelled target variant (data shared by one program)."""
@@ -565,7 +580,7 @@ def run(
         steps_per_chunk=trainer.steps_per_chunk,
         versions=library_versions(),
     )
-    resumes = []
+    resumes, previous = [], {}
     if config.resume:
         old = _check_resume(out, config, resolved)
         changed = sorted(k for k in ("jax", "jaxlib", "backend", "devices")
@@ -574,9 +589,10 @@ def run(
             log(f"warning: resuming with a different {', '.join(changed)} than the run was started "
                 "with; the result need not match an uninterrupted run bit for bit")
         try:
-            resumes = json.loads((out / "summary.json").read_text()).get("resumes", [])
+            previous = json.loads((out / "summary.json").read_text())
         except (OSError, ValueError):
-            resumes = []
+            previous = {}
+        resumes = previous.get("resumes", [])
         ckpt_dir = out / "checkpoints"
         if (not (ckpt_dir.is_dir() and any(p.name.isdigit() for p in ckpt_dir.iterdir()))
                 and _read_metrics(out, trainer.num_chunks + 1)):
@@ -655,6 +671,13 @@ def run(
             manager = checkpoint_manager(out, config.keep)
         rows = _read_metrics(out, start_chunk)
         resumes.append(dict(from_checkpoint=step, at=time.strftime("%Y-%m-%dT%H:%M:%S")))
+        if (start_chunk >= trainer.num_chunks and previous.get("status") == "complete"
+                and previous.get("evaluations_done") == trainer.num_chunks):
+            # Nothing left to train: the finished run's files stay as they are (its timing too).
+            manager.close()
+            log(f"{config.out} is already complete ({trainer.num_chunks} of {trainer.num_chunks} "
+                "evaluations); nothing was changed")
+            return dict(previous, state=state, wall_total_s=time.time() - t0)
         log(f"resuming {config.out} from checkpoint {step} ({start_chunk}/{trainer.num_chunks} evaluations done)")
     if state is None:
         state = init_fn(keys, batch_variants)
@@ -670,7 +693,9 @@ def run(
 
     ckpt_every = config.checkpoint_every or trainer.num_chunks
     last_saved = manager.latest_step()
-    timing = dict(compile_s=None, steps_timed=0, timed_s=0.0, run_t0=time.time())
+    # wall_s counts every segment of a resumed run: the earlier segments' wall time is added.
+    wall_before = float(previous.get("wall_s") or 0.0) if config.resume else 0.0
+    timing = dict(compile_s=None, steps_timed=0, timed_s=0.0, run_t0=time.time(), wall_before=wall_before)
     ctx = dict(out=out, config=config, trainer=trainer, variants=variants, timing=timing, tb=tb,
                progress=progress, resumes=resumes, writer=writer, devices=place.num_devices)
     status, message = "complete", None
@@ -700,7 +725,7 @@ def run(
                 status = "nonfinite"
                 raise NonFiniteError(message)
             sps = trainer.steps_per_chunk / dt
-            wall = round(time.time() - timing["run_t0"], 2)
+            wall = round(timing["wall_before"] + time.time() - timing["run_t0"], 2)
             new_rows = [{
                 "chunk": chunk, "seed": seed_of[r], "variant": label_of[r],
                 **{k: _fmt_value(metrics[k][r]) for k in METRIC_COLUMNS if k in metrics},
@@ -724,10 +749,9 @@ def run(
         _finish(ctx, rows, last_saved, status, message)
         raise
     except KeyboardInterrupt:
-        _finish(ctx, rows, last_saved, "interrupted",
-                f"interrupted; resume with --resume from checkpoints/{last_saved}" if last_saved
-                else "interrupted before the first checkpoint")
-        raise
+        message = interrupted_message(last_saved, trainer.num_chunks)
+        _finish(ctx, rows, last_saved, "interrupted", message)
+        raise RunInterrupted(message) from None
     finally:
         if previous_sigterm is not None:
             signal.signal(signal.SIGTERM, previous_sigterm)
@@ -777,7 +801,7 @@ def _finish(ctx, rows, last_saved, status, message):
     for v in variants:
         per_variant[v.label] = [float(r["eval_return"]) for r in rows
                                 if r["variant"] == v.label and int(r["chunk"]) == final_chunk]
-    wall = time.time() - timing["run_t0"]
+    wall = timing.get("wall_before", 0.0) + time.time() - timing["run_t0"]
     sps_seed = timing["steps_timed"] / timing["timed_s"] if timing["timed_s"] > 0 else None
     summary = dict(
         status=status,

@@ -127,8 +127,11 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"sweep: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"sweep: interrupted; summary.json in {args.out} says where to resume (--resume)", file=sys.stderr)
+    except KeyboardInterrupt as e:
+        from anstep_jax.run import RunInterrupted
+
+        hint = str(e) if isinstance(e, RunInterrupted) else "interrupted before training started; nothing to resume"
+        print(f"sweep: {hint}", file=sys.stderr)
         return 130
     for label, finals in summary["final_return_by_variant"].items():
         print(f"{label}: final eval return {sum(finals) / len(finals):.2f} over {len(finals)} seeds")

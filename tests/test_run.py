@@ -133,6 +133,11 @@ def learning_rows(run_dir):
         return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(fh)]
 
 
+def read_rows(run_dir):
+    with (Path(run_dir) / "metrics.csv").open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
 def snapshot(path: Path) -> dict:
     return {
         str(p.relative_to(path)): (p.stat().st_mtime_ns, p.read_bytes() if p.is_file() else None)
@@ -269,10 +274,34 @@ def test_fake_resume_equals_uninterrupted(tmp_path):
     # Turn the finished run into one killed after checkpoint 3 (of 6): drop later checkpoints.
     for s in (4, 5, 6):
         shutil.rmtree(part / "checkpoints" / str(s), ignore_errors=True)
+    (part / "summary.json").write_text(json.dumps(dict(
+        json.loads((part / "summary.json").read_text()), status="interrupted", wall_s=1234.5)))
     res = fake_run(part, resume=True, checkpoint_every=1, keep=10)
     leaves_equal(jax.device_get(ref["state"]), jax.device_get(res["state"]))
     assert learning_rows(tmp_path / "ref") == learning_rows(part)
     assert res["resumes"][-1]["from_checkpoint"] == 3
+    # wall_s counts the earlier segment too, in summary.json and in the new metrics rows
+    assert 1234.5 <= json.loads((part / "summary.json").read_text())["wall_s"] < 1234.5 + 600
+    assert float(read_rows(part)[-1]["wall_s"]) >= 1234.5
+
+
+def test_resume_of_a_complete_run_changes_nothing(tmp_path):
+    out = tmp_path / "run"
+    fake_run(out, checkpoint_every=1)
+    before = {p.name: p.read_bytes() for p in (out / "summary.json", out / "metrics.csv")}
+    lines = []
+    res = run_lib.run("fake", FakeConfig(out=str(out), progress=False, resume=True, checkpoint_every=1),
+                      make_fake_trainer, log=lines.append)
+    assert res["status"] == "complete" and res["wall_s"] == json.loads(before["summary.json"])["wall_s"]
+    assert {p.name: p.read_bytes() for p in (out / "summary.json", out / "metrics.csv")} == before
+    assert any("already complete" in line for line in lines)
+
+
+def test_interrupt_message_names_resume_only_where_a_checkpoint_exists():
+    with_ckpt = run_lib.interrupted_message(3, 6)
+    assert "--resume" in with_ckpt and "checkpoints/3" in with_ckpt and "3 of 6" in with_ckpt
+    without = run_lib.interrupted_message(None, 6)
+    assert "--overwrite" in without and "nothing to continue from" in without
 
 
 def test_half_written_checkpoint_is_ignored(tmp_path):
@@ -558,14 +587,16 @@ def test_sigterm_records_interrupted_and_resumes(tmp_path):
     timer = threading.Timer(3.0, os.kill, (os.getpid(), signal.SIGTERM))
     timer.start()
     try:
-        with pytest.raises(KeyboardInterrupt):
+        with pytest.raises(run_lib.RunInterrupted) as stopped:
             fake_run(out, steps=2_000_000, checkpoint_every=50)
     finally:
         timer.cancel()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted", summary
     assert signal.getsignal(signal.SIGTERM) is before  # the handler is put back
-    assert "--resume" in summary["message"] or "before the first checkpoint" in summary["message"]
+    # the exception carries what summary.json says, and that matches what was saved
+    assert str(stopped.value) == summary["message"]
+    assert ("--resume" in summary["message"]) == (summary["checkpoint"] is not None)
 
 
 @pytest.mark.parametrize(("steps", "eval_every", "chunks", "planned"), [
