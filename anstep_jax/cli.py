@@ -238,6 +238,8 @@ def main(argv=None) -> int:
             from anstep_jax import plotting
 
             _check_runs(args.runs)
+            if not Path(args.png).absolute().parent.is_dir():
+                raise ConfigError(f"--png {args.png}: its directory does not exist")
             print(plotting.plot_curves(args.runs, args.png, title=args.title))
             return 0
         if args.command == "compare":

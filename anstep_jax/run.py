@@ -144,6 +144,9 @@ def prepare_out_dir(out: str, resume: bool, overwrite: bool) -> Path:
     path = Path(out)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"--out {out} exists and is not a directory")
+    blocker = next((p for p in path.absolute().parents if p.exists() and not p.is_dir()), None)
+    if blocker is not None:
+        raise ConfigError(f"--out {out}: {blocker} is a file, so the directory cannot be made")
     if resume and overwrite:
         raise ConfigError("--resume and --overwrite exclude each other")
     if resume and not (path / "config.json").is_file():

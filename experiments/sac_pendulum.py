@@ -14,6 +14,7 @@ import jax
 import numpy as np
 
 from anstep_jax.agents import sac
+from anstep_jax.config import ConfigError
 
 
 def main(argv=None):
@@ -42,6 +43,10 @@ def main(argv=None):
         buffer_size=max(a.steps, 1000), target=a.target, n=a.n, n_max=a.n_max, decay=a.decay,
         decay_unit=a.decay_unit, hidden=a.hidden, eval_episodes=8, seeds=a.seeds,
     )
+    try:
+        cfg.validate()
+    except ConfigError as e:
+        p.error(str(e))  # one line, exit 2, before anything is compiled
     trainer = sac.make_trainer(cfg)
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.seeds)
     train = jax.jit(jax.vmap(trainer.train))

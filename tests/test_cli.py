@@ -151,3 +151,14 @@ def test_bootstrap_band_brackets_the_mean():
     lo, hi = plotting.bootstrap_ci(x)
     m = x.mean(axis=0)
     assert np.all(lo <= m) and np.all(m <= hi) and np.all(hi - lo > 0)
+
+
+def test_out_under_a_file_and_png_in_a_missing_dir_are_one_line(two_runs, tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    assert _exit_code(lambda: cli.main(["dqn", "--steps", "100", "--out", str(blocker / "sub")])) == 2
+    assert "is a file, so the directory cannot be made" in capsys.readouterr().err
+    missing = tmp_path / "no_dir" / "x.png"
+    assert _exit_code(lambda: cli.main(["plot", str(two_runs[0]), "--png", str(missing)])) == 2
+    assert "its directory does not exist" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]  # nothing else written

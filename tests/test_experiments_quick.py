@@ -93,3 +93,19 @@ def test_tpe_bad_compare_fixed_writes_nothing(tmp_path):
         with pytest.raises(SystemExit):
             mod.main(["--quick", "--out", str(tmp_path / "never"), "--compare-fixed", bad])
     assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.parametrize("script,argv,needle", [
+    ("fig1_error_decomposition", ["--quick", "--steps", "0"], "--steps must be >= 1"),
+    ("fig3_nstar_fit", ["--quick", "--agent", "sac", "--steps", "-5"], "--steps must be >= 1"),
+    ("sac_pendulum", ["--decay", "0"], "--decay must be > 0"),
+    ("sac_pendulum", ["--target", "foo"], "--target must be one of"),
+])
+def test_experiment_scripts_refuse_bad_input_in_one_line(tmp_path, capsys, script, argv, needle):
+    mod = load(script)
+    with pytest.raises(SystemExit) as stopped:
+        mod.main(argv + (["--out", str(tmp_path / "never")] if script.startswith("fig") else []))
+    assert stopped.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert needle in err[-1] and "Traceback" not in "\n".join(err)
+    assert not (tmp_path / "never").exists()

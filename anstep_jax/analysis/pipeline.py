@@ -170,10 +170,24 @@ def divergence_table(model, params, buf, update_count, settings: AnalysisSetting
 
 
 def figure_parser(doc: str, out_default: str):
-    """The options every figure command shares: ``--out --quick --seed --steps --agent``."""
+    """The options every figure command shares: ``--out --quick --seed --steps --agent``.  Its
+    ``parse_args`` also builds and validates each agent's config, so bad input (``--steps 0``)
+    is one line and exit 2 before anything is trained or written."""
     import argparse
 
-    p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    from anstep_jax.config import ConfigError
+
+    class FigureParser(argparse.ArgumentParser):
+        def parse_args(self, args=None, namespace=None):
+            parsed = super().parse_args(args, namespace)
+            try:
+                for agent in figure_agents(parsed.agent):
+                    agent_config(agent, parsed.quick, **step_overrides(parsed)).validate()
+            except ConfigError as e:
+                self.error(str(e))
+            return parsed
+
+    p = FigureParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default=out_default)
     p.add_argument("--quick", action="store_true", help="CPU-sized settings (about a minute)")
     p.add_argument("--seed", type=int, default=0)
