@@ -154,6 +154,10 @@ def load_file(path: str) -> dict[str, Any]:
             data = yaml.safe_load(text)
     except (json.JSONDecodeError, yaml.YAMLError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        mark = getattr(e, "problem_mark", None)  # YAML: where the parser gave up
+        if mark is not None:
+            problem = getattr(e, "problem", None) or first
+            first = f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
         raise ConfigError(f"--config {path} does not parse: {first}") from None
     if data is None:
         data = {}

@@ -109,3 +109,15 @@ def test_experiment_scripts_refuse_bad_input_in_one_line(tmp_path, capsys, scrip
     err = capsys.readouterr().err.strip().splitlines()
     assert needle in err[-1] and "Traceback" not in "\n".join(err)
     assert not (tmp_path / "never").exists()
+
+
+def test_figure_scripts_keep_earlier_results_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "fig2"
+    out.mkdir()
+    (out / "fig2_summary.json").write_text('{"earlier": true}')
+    with pytest.raises(SystemExit) as stopped:
+        load("fig2_policy_age").main(["--quick", "--out", str(out)])
+    assert stopped.value.code == 2
+    assert "pass --overwrite to replace them" in capsys.readouterr().err
+    assert (out / "fig2_summary.json").read_text() == '{"earlier": true}'
+    assert sorted(p.name for p in out.iterdir()) == ["fig2_summary.json"]

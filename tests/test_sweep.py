@@ -198,3 +198,10 @@ def test_iqm_is_the_25_percent_trimmed_mean(values):
     want = float(scipy_stats.trim_mean(np.asarray(values, np.float64), 0.25))
     assert plotting.iqm(values) == pytest.approx(want, rel=1e-9, abs=1e-9)
     assert make_results.iqm is plotting.iqm
+
+
+def test_a_yaml_file_that_does_not_parse_names_line_and_column(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("agent: dqn\nconfig: {env: CartPole-v1, steps: 10\nvariants: []\n")
+    with pytest.raises(ConfigError, match=r"does not parse: line 3, column 9: expected ',' or '}'"):
+        load_file(bad)

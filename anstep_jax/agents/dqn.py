@@ -83,8 +83,12 @@ class DQNConfig(RunConfig):
         validate_replay(self)
         if not self.lr > 0:
             raise ConfigError(f"--lr must be > 0, got {self.lr}")
-        if self.learning_starts < 0 or self.target_update_every < 1:
-            raise ConfigError("--learning-starts must be >= 0 and --target-update-every >= 1")
+        if self.learning_starts < 0:
+            raise ConfigError(f"--learning-starts must be >= 0, got {self.learning_starts}")
+        if self.target_update_every < 1:
+            raise ConfigError(f"--target-update-every must be >= 1, got {self.target_update_every}")
+        if self.max_grad_norm < 0:
+            raise ConfigError(f"--max-grad-norm must be >= 0 (0: no clipping), got {self.max_grad_norm}")
         for name in ("epsilon_start", "epsilon_end", "eval_epsilon", "target_epsilon", "epsilon_fraction"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:

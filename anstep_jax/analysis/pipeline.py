@@ -172,7 +172,8 @@ def divergence_table(model, params, buf, update_count, settings: AnalysisSetting
 def figure_parser(doc: str, out_default: str):
     """The options every figure command shares: ``--out --quick --seed --steps --agent``.  Its
     ``parse_args`` also builds and validates each agent's config, so bad input (``--steps 0``)
-    is one line and exit 2 before anything is trained or written."""
+    is one line and exit 2 before anything is trained or written, and refuses an ``--out`` that
+    holds this figure's earlier results unless ``--overwrite``."""
     import argparse
 
     from anstep_jax.config import ConfigError
@@ -185,9 +186,15 @@ def figure_parser(doc: str, out_default: str):
                     agent_config(agent, parsed.quick, **step_overrides(parsed)).validate()
             except ConfigError as e:
                 self.error(str(e))
+            if (Path(parsed.out) / summary).exists() and not parsed.overwrite:
+                self.error(f"--out {parsed.out} already holds these results ({summary}); "
+                           "pass --overwrite to replace them")
             return parsed
 
+    summary = f"{Path(out_default).name}_summary.json"  # runs/fig1 -> fig1_summary.json
     p = FigureParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--overwrite", action="store_true",
+                   help=f"replace the results of an earlier run in --out (its {summary} and the rest)")
     p.add_argument("--out", default=out_default)
     p.add_argument("--quick", action="store_true", help="CPU-sized settings (about a minute)")
     p.add_argument("--seed", type=int, default=0)
