@@ -141,11 +141,11 @@ def field_names(cls) -> list[str]:
     return [f.name for f in dataclasses.fields(cls)]
 
 
-def load_file(path: str) -> dict[str, Any]:
+def load_file(path: str, what: str = "--config") -> dict[str, Any]:
     """Read a JSON or YAML config file as data (``yaml.safe_load``; never code)."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError(f"--config {path}: no such file")
+        raise ConfigError(f"{what} {path}: no such file")
     text = p.read_text()
     try:
         if p.suffix.lower() == ".json":
@@ -158,11 +158,11 @@ def load_file(path: str) -> dict[str, Any]:
         if mark is not None:
             problem = getattr(e, "problem", None) or first
             first = f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
-        raise ConfigError(f"--config {path} does not parse: {first}") from None
+        raise ConfigError(f"{what} {path} does not parse: {first}") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"--config {path} must hold a mapping of field names to values")
+        raise ConfigError(f"{what} {path} must hold a mapping of field names to values")
     return data
 
 

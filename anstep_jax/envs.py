@@ -147,7 +147,9 @@ KNOWN_ENVS = GYMNAX_DISCRETE + GYMNAX_CONTINUOUS + BRAX_ENVS
 def check_env_name(name: str, discrete: bool | None = None) -> None:
     """Raise ConfigError for an unknown env (or one of the wrong action kind) before compiling."""
     if name not in KNOWN_ENVS:
-        raise ConfigError(f"unknown env {name!r}; choose one of: {', '.join(KNOWN_ENVS)}")
+        kinds = {True: GYMNAX_DISCRETE,  # the envs this agent can use, not every env we know
+                 False: tuple(e for e in KNOWN_ENVS if e not in GYMNAX_DISCRETE)}.get(discrete, KNOWN_ENVS)
+        raise ConfigError(f"unknown env {name!r}; choose one of: {', '.join(kinds)}")
     if discrete is True and name not in GYMNAX_DISCRETE:
         raise ConfigError(f"env {name!r} has continuous actions; DQN needs one of: "
                           f"{', '.join(GYMNAX_DISCRETE)}")

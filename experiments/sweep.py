@@ -112,7 +112,7 @@ def main(argv=None) -> int:
     ap.add_argument("--overwrite", action="store_true")
     args = ap.parse_args(argv)
     try:
-        spec = load_file(args.spec)
+        spec = load_file(args.spec, what="the experiment file")
         if args.only:
             spec = select_variants(spec, args.only.split(","))
         overrides = {**parse_sets(args.set), "out": args.out, "resume": args.resume, "overwrite": args.overwrite}

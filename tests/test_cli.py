@@ -162,3 +162,12 @@ def test_out_under_a_file_and_png_in_a_missing_dir_are_one_line(two_runs, tmp_pa
     assert _exit_code(lambda: cli.main(["plot", str(two_runs[0]), "--png", str(missing)])) == 2
     assert "its directory does not exist" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]  # nothing else written
+
+
+def test_unknown_env_lists_only_the_envs_of_that_agent(capsys):
+    assert _exit_code(lambda: cli.main(["dqn", "--env", "Nope", "--out", "x"])) == 2
+    err = capsys.readouterr().err
+    assert "CartPole-v1" in err and "Pendulum-v1" not in err and "halfcheetah" not in err
+    assert _exit_code(lambda: cli.main(["sac", "--env", "Nope", "--out", "x"])) == 2
+    err = capsys.readouterr().err
+    assert "halfcheetah" in err and "CartPole-v1" not in err

@@ -205,3 +205,10 @@ def test_a_yaml_file_that_does_not_parse_names_line_and_column(tmp_path):
     bad.write_text("agent: dqn\nconfig: {env: CartPole-v1, steps: 10\nvariants: []\n")
     with pytest.raises(ConfigError, match=r"does not parse: line 3, column 9: expected ',' or '}'"):
         load_file(bad)
+
+
+def test_the_experiment_file_is_named_as_what_it_is(tmp_path, capsys):
+    assert sweep.main([str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "never")]) == 2
+    err = capsys.readouterr().err
+    assert "the experiment file" in err and "--config" not in err
+    assert not (tmp_path / "never").exists()
