@@ -804,7 +804,7 @@ def _finish(ctx, rows, last_saved, status, message):
     for v in variants:
         per_variant[v.label] = [float(r["eval_return"]) for r in rows
                                 if r["variant"] == v.label and int(r["chunk"]) == final_chunk]
-    wall = timing.get("wall_before", 0.0) + time.time() - timing["run_t0"]
+    wall = timing["wall_before"] + time.time() - timing["run_t0"]
     sps_seed = timing["steps_timed"] / timing["timed_s"] if timing["timed_s"] > 0 else None
     summary = dict(
         status=status,
