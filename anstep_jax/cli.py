@@ -253,10 +253,9 @@ def main(argv=None) -> int:
         print(f"anstep: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
-        from anstep_jax.run import RunInterrupted
+        from anstep_jax.run import interrupt_hint
 
-        hint = str(e) if isinstance(e, RunInterrupted) else "interrupted before training started; nothing to resume"
-        print(f"anstep: {hint}", file=sys.stderr)
+        print(f"anstep: {interrupt_hint(e)}", file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001
         from anstep_jax.run import NonFiniteError

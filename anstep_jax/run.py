@@ -74,6 +74,11 @@ class RunInterrupted(KeyboardInterrupt):
     says how to go on: ``--resume`` where a checkpoint was saved, ``--overwrite`` where none was."""
 
 
+def interrupt_hint(e: KeyboardInterrupt) -> str:
+    """The one line a command prints after ``e``: the run's own advice where it had started."""
+    return str(e) if isinstance(e, RunInterrupted) else "interrupted before training started; nothing to resume"
+
+
 def interrupted_message(last_saved: int | None, evaluations_total: int) -> str:
     """What a user can do after an interrupt, given the newest saved checkpoint (or None)."""
     if last_saved:
@@ -673,7 +678,6 @@ def run(
                 log(f"moved the unreadable checkpoints/{candidate} to {target}")
             manager = checkpoint_manager(out, config.keep)
         rows = _read_metrics(out, start_chunk)
-        resumes.append(dict(from_checkpoint=step, at=time.strftime("%Y-%m-%dT%H:%M:%S")))
         if (start_chunk >= trainer.num_chunks and previous.get("status") == "complete"
                 and previous.get("evaluations_done") == trainer.num_chunks):
             # Nothing left to train: the finished run's files stay as they are (its timing too).
@@ -681,6 +685,7 @@ def run(
             log(f"{config.out} is already complete ({trainer.num_chunks} of {trainer.num_chunks} "
                 "evaluations); nothing was changed")
             return dict(previous, state=state, wall_total_s=time.time() - t0)
+        resumes.append(dict(from_checkpoint=step, at=time.strftime("%Y-%m-%dT%H:%M:%S")))
         log(f"resuming {config.out} from checkpoint {step} ({start_chunk}/{trainer.num_chunks} evaluations done)")
     if state is None:
         state = init_fn(keys, batch_variants)

@@ -128,10 +128,9 @@ def main(argv=None) -> int:
         print(f"sweep: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
-        from anstep_jax.run import RunInterrupted
+        from anstep_jax.run import interrupt_hint
 
-        hint = str(e) if isinstance(e, RunInterrupted) else "interrupted before training started; nothing to resume"
-        print(f"sweep: {hint}", file=sys.stderr)
+        print(f"sweep: {interrupt_hint(e)}", file=sys.stderr)
         return 130
     for label, finals in summary["final_return_by_variant"].items():
         print(f"{label}: final eval return {sum(finals) / len(finals):.2f} over {len(finals)} seeds")
