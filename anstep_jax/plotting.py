@@ -79,6 +79,13 @@ def iqm(x) -> float:
     return float(x[lo:hi].mean()) if hi > lo else float(x.mean())
 
 
+def area_under_curve(eval_returns) -> float:
+    """Area under the learning curve as the mean evaluation return over all evaluation points and
+    seeds (``eval_returns`` [seeds, evaluations], evaluations evenly spaced in env steps): the one
+    definition used by ``anstep compare``, ``make results`` and the TPE objective."""
+    return float(np.mean(np.asarray(eval_returns, np.float64)))
+
+
 def final_table(run_dirs) -> list[dict]:
     """One row per (run, variant): final eval return mean, 95% CI, IQM, area under the curve."""
     rows = []
@@ -89,16 +96,15 @@ def final_table(run_dirs) -> list[dict]:
                 continue
             final = mat[:, -1]
             lo, hi = bootstrap_ci(final[:, None])
-            auc = np.trapezoid(mat.mean(axis=0), steps) / max(steps[-1] - steps[0], 1) if len(steps) > 1 else float(final.mean())
             rows.append(dict(run=str(run_dir), variant=variant, seeds=mat.shape[0],
                              env_steps=int(steps[-1]), final_mean=float(final.mean()),
                              ci_low=float(lo[0]), ci_high=float(hi[0]), iqm=iqm(final),
-                             auc=float(auc)))
+                             auc=area_under_curve(mat)))
     return rows
 
 
 def format_table(rows: list[dict]) -> str:
-    head = "| run | variant | seeds | env steps | final return (mean) | 95% CI | IQM | mean over curve |"
+    head = "| run | variant | seeds | env steps | final return (mean) | 95% CI | IQM | AUC (mean over evals) |"
     sep = "|---|---|---|---|---|---|---|---|"
     lines = [head, sep]
     for r in rows:

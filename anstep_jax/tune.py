@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from anstep_jax.agents.common import TargetParams
+from anstep_jax.plotting import area_under_curve
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ def objective_value(eval_returns, final_weight: float) -> float:
     if r.ndim == 1:
         r = r[None]
     final = float(np.mean(r[:, -1]))
-    auc = float(np.mean(r))
+    auc = area_under_curve(r)
     return final_weight * final + (1.0 - final_weight) * auc
 
 
@@ -154,7 +155,7 @@ def run_search(config, *, agent: str = "tabular", n_trials: int = 20, trials_per
             study.tell(t, value)
             row = dict(trial=t.number, n_max=n_max, d=d, d_updates=decay_to_updates(config, d),
                        objective=value, final_return=float(np.mean(r[:, -1])),
-                       auc=float(np.mean(r)))
+                       auc=area_under_curve(r))
             rows.append(row)
             log(f"trial {t.number}: n_max={n_max} d={d:.4g} objective={value:.2f}")
         done += k
@@ -197,6 +198,6 @@ def compare_with_fixed(config, *, agent: str, space: SearchSpace, seeds: int, n_
     for name, r, obj in zip(names, returns, per_seed, strict=True):
         rows.append(dict(variant=name, objective=float(obj.mean()),
                          objective_se=float(obj.std(ddof=1) / np.sqrt(len(obj))) if len(obj) > 1 else math.nan,
-                         final_return=float(np.mean(r[:, -1])), auc=float(np.mean(r)),
+                         final_return=float(np.mean(r[:, -1])), auc=area_under_curve(r),
                          adaptive_wins=float(np.mean(per_seed[0] > obj)), seeds=len(obj)))
     return rows

@@ -52,7 +52,7 @@ def task_table(task_dir: Path) -> tuple[list[dict], dict]:
             finals[variant] = final
             rows.append(dict(variant=variant, seeds=len(final), env_steps=int(steps[-1]),
                              mean=float(final.mean()), iqm=iqm(final), lo=float(lo[0]), hi=float(hi[0]),
-                             auc=float(mat.mean()), wall_s=summary.get("wall_s"), sps=summary.get("sps"),
+                             auc=plotting.area_under_curve(mat), wall_s=summary.get("wall_s"), sps=summary.get("sps"),
                              part=part.name if part != task_dir else None,
                              device=device, status=summary.get("status"),
                              evals=(summary.get("evaluations_done"), summary.get("evaluations_total")),

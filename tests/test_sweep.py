@@ -212,3 +212,22 @@ def test_the_experiment_file_is_named_as_what_it_is(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "the experiment file" in err and "--config" not in err
     assert not (tmp_path / "never").exists()
+
+
+def test_compare_and_make_results_report_one_auc(tmp_path):
+    """`anstep compare` and `make results` read the same run and must print the same area under
+    the curve (one definition: the mean over evaluation points and seeds, which a trapezoid over
+    steps is not: for evaluations 0, 0, 6 it gives 1.5, the mean gives 2)."""
+    from anstep_jax import plotting
+
+    task = tmp_path / "results" / "sac" / "hopper"
+    task.mkdir(parents=True)
+    with (task / "metrics.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["chunk", "env_steps", "seed", "variant", "eval_return"])
+        for seed in range(2):
+            for chunk, ret in enumerate((0.0, 0.0, 6.0)):
+                w.writerow([chunk, 100 * (chunk + 1), seed, "n=1", ret + seed])
+    rows, _ = make_results.task_table(task)
+    compare = {r["variant"]: r["auc"] for r in plotting.final_table([task])}
+    assert {r["variant"]: r["auc"] for r in rows} == compare == {"n=1": 2.5}
