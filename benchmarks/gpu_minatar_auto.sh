@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One call that (1) measures the 24-row MinAtar program's rate with the session-10 index barrier
 # and without it (the baseline), side by side (`bench_minatar.py --field index_barrier`), then
-# (2) starts all five MinAtar games at the largest budget in {5M, 4M, 3M, 2M, 1M} steps per seed
+# (2) starts all five MinAtar games at the largest budget in {5M, 4M, 3M, 2M, 1M, 500k} steps per seed
 # that the measured rate fits into MINATAR_S seconds (default 1100), through
 # benchmarks/gpu_minatar_budget.sh (one background process across warm calls), and waits WAIT s.
 #   WAIT=420 bash benchmarks/gpu_minatar_auto.sh          # after the prefix
@@ -17,11 +17,11 @@ if [ -z "$(ls /tmp/runs/budget_*/pid 2>/dev/null)" ]; then
 import json, sys
 rows = {r["value"]: r for r in json.load(open(sys.argv[1]))["rows"]}
 rate, budget = rows["on"]["sps_all_rows"], float(sys.argv[2])
-fits = [s for s in (5_000_000, 4_000_000, 3_000_000, 2_000_000, 1_000_000)
+fits = [s for s in (5_000_000, 4_000_000, 3_000_000, 2_000_000, 1_000_000, 500_000)
         if 5 * (30 + rows["on"]["rows"] * s / rate) <= budget]
-print(fits[0] if fits else 1_000_000)
+print(fits[0] if fits else 500_000)
 PY
-  ) || STEPS=1000000
+  ) || STEPS=500000
 else
   STEPS=$(basename "$(dirname "$(ls /tmp/runs/budget_*/pid | head -n 1)")" | sed 's/budget_//')
 fi
