@@ -215,3 +215,26 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
             raise ConfigError(f"{flag} must be a string, got {value!r}")
         return value
     return value
+
+
+def parse_value(text: str, what: str = "value"):
+    """A value given on the command line, as data: JSON (``1e-3``, ``true``) or else YAML
+    (``yaml.safe_load``: ``matmul``, ``inf``), never code."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        try:
+            return yaml.safe_load(text) if text.strip() else ""
+        except yaml.YAMLError:
+            raise ConfigError(f"{what}: the value does not parse") from None
+
+
+def parse_sets(items: list[str]) -> dict:
+    """``--set KEY=VALUE`` pairs as a dict; each value read by :func:`parse_value`."""
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
+        out[key.strip()] = parse_value(text, f"--set {item!r}")
+    return out

@@ -181,10 +181,10 @@ def compare_with_fixed(config, *, agent: str, space: SearchSpace, seeds: int, n_
     over seeds, and the fraction of seeds on which the adaptive row's objective is higher.
     """
     fixed_ns = [int(n) for n in fixed_ns]
-    bad = [n for n in fixed_ns if not space.n_max_low <= n <= space.n_max_high]
+    bad = [n for n in fixed_ns if not 1 <= n <= space.n_max_high]
     if bad:
-        raise ValueError(f"fixed n {bad} outside the search space's n_max range "
-                         f"[{space.n_max_low}, {space.n_max_high}] (the compiled window)")
+        raise ValueError(f"fixed n {bad} outside [1, {space.n_max_high}] (the compiled window: "
+                         "the search space's largest n_max)")
     _, make_trainer = make_agent(agent)
     _, run = make_batch_runner(config, make_trainer, space, seeds)
     names = [f"adaptive n_max={n_max} d={d:.4g}"] + [f"n={n}" for n in fixed_ns]

@@ -26,7 +26,7 @@ import sys
 
 from anstep_jax.agents.common import target_params
 from anstep_jax.cli import AGENTS
-from anstep_jax.config import ConfigError, from_dict, load_file
+from anstep_jax.config import ConfigError, from_dict, load_file, parse_sets, parse_value  # noqa: F401 (re-exported)
 
 TARGET_FIELDS = {"target", "n", "n_max", "decay", "decay_unit", "trace_length", "retrace_lambda"}
 
@@ -61,33 +61,6 @@ def build(spec: dict, overrides: dict):
         raise ConfigError("variant labels must be unique")
     base = dataclasses.replace(base, target="retrace" if kinds == {True} else base.target)
     return agent, mod, base, variants, max(windows)
-
-
-def parse_value(text: str, what: str = "value"):
-    """A value given on the command line, as data: JSON (``1e-3``, ``true``) or else YAML
-    (``yaml.safe_load``: ``matmul``, ``inf``), never code."""
-    import json
-
-    import yaml
-
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        try:
-            return yaml.safe_load(text) if text.strip() else ""
-        except yaml.YAMLError:
-            raise ConfigError(f"{what}: the value does not parse") from None
-
-
-def parse_sets(items: list[str]) -> dict:
-    """``--set KEY=VALUE`` pairs as a dict; each value read by :func:`parse_value`."""
-    out = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
-        out[key.strip()] = parse_value(text, f"--set {item!r}")
-    return out
 
 
 def select_variants(spec: dict, labels: list[str]) -> dict:

@@ -6,6 +6,11 @@ several processes can work on the same study.
 
     python experiments/tpe_search.py --quick --out runs/tpe     # tabular Pendulum, ~1 min on CPU
     python experiments/tpe_search.py --out runs/tpe             # full (GPU)
+    python experiments/tpe_search.py --config experiments/configs/acrobot.yaml --out runs/tpe_acrobot \
+        --trials 16 --compare-fixed 1,3,8                         # an experiment file's task
+
+``--config FILE`` tunes on an experiment file's task: its ``agent`` and ``config`` (variants are
+ignored: the search makes its own); ``--set KEY=VALUE`` changes a field of it, as in sweep.py.
 
 Writes tpe_search.csv (one row per trial; a resumed study appends), tpe_search.png (objective per
 trial and the sampled (n_max, d) of the whole study, and the held-out comparison),
@@ -17,16 +22,50 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import time
 from pathlib import Path
+
+
+def _int_range(text: str, what: str) -> tuple[int, int]:
+    from anstep_jax.config import ConfigError
+
+    try:
+        low, high = (int(x) for x in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{what} takes LOW,HIGH integers, got {text!r}") from None
+    if not 1 <= low <= high:
+        raise ConfigError(f"{what} needs 1 <= LOW <= HIGH, got {text!r}")
+    return low, high
+
+
+def _float_range(text: str, what: str) -> tuple[float, float]:
+    from anstep_jax.config import ConfigError
+
+    try:
+        low, high = (float(x) for x in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{what} takes LOW,HIGH numbers, got {text!r}") from None
+    if not 0 < low <= high < float("inf"):
+        raise ConfigError(f"{what} needs 0 < LOW <= HIGH, got {text!r}")
+    return low, high
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="runs/tpe")
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--agent", default="tabular", choices=("tabular", "dqn", "sac"))
+    p.add_argument("--agent", default=None, choices=("tabular", "dqn", "sac"),
+                   help="default tabular, or the agent of --config")
+    p.add_argument("--config", default=None, help="an experiment file (experiments/configs/*.yaml) whose "
+                   "agent and config fields set the task; its variants are ignored")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="change a config field (repeatable)")
+    p.add_argument("--n-max-range", default=None, metavar="LOW,HIGH",
+                   help="integer range of n_max searched (default 1,32; tabular full 1,64, quick 1,16)")
+    p.add_argument("--d-range", default=None, metavar="LOW,HIGH",
+                   help="range of d searched, log-uniform, in the config's decay_unit")
     p.add_argument("--trials", type=int, default=None)
     p.add_argument("--trials-per-batch", type=int, default=None)
     p.add_argument("--seeds", type=int, default=None)
@@ -47,11 +86,34 @@ def main(argv=None):
     except ValueError:
         p.error(f"--compare-fixed takes a comma list of integers or 'none', got {compare!r}")
     from anstep_jax import tune
+    from anstep_jax.config import ConfigError, from_dict, load_file, parse_sets
 
     out = Path(args.out)
     t0 = time.time()
-    config_cls, _ = tune.make_agent(args.agent)
-    if args.agent != "tabular":
+    try:
+        spec = load_file(args.config, "--config") if args.config else {}
+        if args.config and args.quick:
+            raise ConfigError("--quick and --config: choose one (--set steps=... makes a file's task smaller)")
+        if args.set and not args.config:
+            raise ConfigError("--set changes fields of --config; give an experiment file")
+        agent = args.agent or spec.get("agent") or "tabular"
+        if args.config and spec.get("agent") != agent:
+            raise ConfigError(f"--agent {agent} but {args.config} is for agent {spec.get('agent')!r}")
+        if not isinstance(spec.get("config", {}), dict):
+            raise ConfigError(f"{args.config}: 'config' must be a mapping of field names to values")
+        fields = {**spec.get("config", {}), **parse_sets(args.set), "seed": args.seed}
+        config_cls, _ = tune.make_agent(agent)
+        config = from_dict(config_cls, fields) if args.config else None
+        n_range = _int_range(args.n_max_range, "--n-max-range") if args.n_max_range else None
+        d_range = _float_range(args.d_range, "--d-range") if args.d_range else None
+    except ConfigError as e:
+        p.error(str(e))
+    args.agent = agent
+    if config is not None:
+        space = tune.SearchSpace()
+        if args.seeds is None:
+            args.seeds = config.seeds
+    elif args.agent != "tabular":
         config = config_cls(seed=args.seed)
         space = tune.SearchSpace()
     elif args.quick:
@@ -61,8 +123,16 @@ def main(argv=None):
     else:
         config = config_cls(steps=200_000, eval_every=10_000, buffer_size=40_000, seed=args.seed)
         space = tune.SearchSpace(n_max_low=1, n_max_high=64, d_low=0.01, d_high=4.0)
-    if any(not space.n_max_low <= n <= space.n_max_high for n in fixed_ns):
-        p.error(f"--compare-fixed values must lie in [{space.n_max_low}, {space.n_max_high}]")
+    if n_range:
+        space = dataclasses.replace(space, n_max_low=n_range[0], n_max_high=n_range[1])
+    if d_range:
+        space = dataclasses.replace(space, d_low=d_range[0], d_high=d_range[1])
+    if any(not 1 <= n <= space.n_max_high for n in fixed_ns):  # the program's window is n_max_high
+        p.error(f"--compare-fixed values must lie in [1, {space.n_max_high}] (the largest n_max searched)")
+    try:  # the task as the trials run it, checked before anything is compiled or written
+        dataclasses.replace(config, target="adaptive", n_max=space.n_max_high, decay=space.d_high).validate()
+    except ConfigError as e:
+        p.error(str(e))
     trials = args.trials if args.trials is not None else (8 if args.quick else 64)
     per_batch = args.trials_per_batch or (4 if args.quick else 8)
     seeds = args.seeds or (2 if args.quick else 8)
@@ -115,7 +185,9 @@ def main(argv=None):
     fig.tight_layout()
     fig.savefig(out / "tpe_search.png", dpi=110)
     plt.close(fig)
-    summary = dict(agent=args.agent, quick=args.quick, trials_this_call=len(rows),
+    summary = dict(agent=args.agent, quick=args.quick, config_file=args.config, sets=args.set,
+                   env=getattr(config, "env", None), steps=config.steps,
+                   space=dataclasses.asdict(space), trials_this_call=len(rows),
                    total_trials=result["total_trials"], best_params=result["best_params"],
                    best_value=result["best_value"], final_weight=args.final_weight,
                    decay_unit=config.decay_unit, storage=result["storage"], held_out=held_out,

@@ -95,6 +95,39 @@ def test_tpe_bad_compare_fixed_writes_nothing(tmp_path):
     assert not (tmp_path / "never").exists()
 
 
+@pytest.mark.slow
+def test_tpe_on_an_experiment_files_task(tmp_path):
+    """--config takes the task (agent, env, budget) from an experiment file, --set shrinks it and
+    --n-max-range bounds the search: the trials and the summary say so."""
+    mod = load("tpe_search")
+    summary = mod.main(["--config", "experiments/configs/acrobot.yaml", "--out", str(tmp_path),
+                        "--set", "steps=2000", "--set", "eval_every=1000", "--set", "learning_starts=200",
+                        "--set", "buffer_size=1000", "--set", "eval_episodes=1", "--trials", "2",
+                        "--trials-per-batch", "2", "--seeds", "1", "--compare-fixed", "1",
+                        "--n-max-range", "2,3", "--d-range", "0.1,0.2"])
+    assert (summary["agent"], summary["env"], summary["steps"]) == ("dqn", "Acrobot-v1", 2000)
+    trials = read(tmp_path / "tpe_search.csv")
+    assert len(trials) == 2
+    assert all(2 <= int(r["n_max"]) <= 3 and 0.1 <= float(r["d"]) <= 0.2 for r in trials), trials
+    assert [r["variant"] for r in read(tmp_path / "tpe_compare.csv")][1:] == ["n=1"]
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--set", "steps=-1"], "--steps must be >= 1"),
+    (["--agent", "sac"], "is for agent 'dqn'"),
+    (["--set", "nope=1"], "unknown config field 'nope'"),
+    (["--n-max-range", "4,2"], "--n-max-range needs 1 <= LOW <= HIGH"),
+    (["--quick"], "--quick and --config"),
+])
+def test_tpe_config_file_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, argv, needle):
+    mod = load("tpe_search")
+    with pytest.raises(SystemExit) as stopped:
+        mod.main(["--config", "experiments/configs/acrobot.yaml", "--out", str(tmp_path / "never"), *argv])
+    assert stopped.value.code == 2
+    assert needle in capsys.readouterr().err.strip().splitlines()[-1]
+    assert not (tmp_path / "never").exists()
+
+
 @pytest.mark.parametrize("script,argv,needle", [
     ("fig1_error_decomposition", ["--quick", "--steps", "0"], "--steps must be >= 1"),
     ("fig3_nstar_fit", ["--quick", "--agent", "sac", "--steps", "-5"], "--steps must be >= 1"),
