@@ -5,7 +5,7 @@
 # that the measured rate fits into MINATAR_S seconds (default 1100), through
 # benchmarks/gpu_minatar_budget.sh (one background process across warm calls), and waits WAIT s.
 #   WAIT=420 bash benchmarks/gpu_minatar_auto.sh          # after the prefix
-# It prints the budget it chose; go on with `STEPS=<that> WAIT=560 bash
+# GAMES (a space-separated list, default all five) picks the games. It prints the budget it chose; go on with `STEPS=<that> WAIT=560 bash
 # benchmarks/gpu_minatar_budget.sh` on the warm machine until every game reports rc 0.
 set -u
 export PYTHONUNBUFFERED=1
