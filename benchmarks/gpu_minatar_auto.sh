@@ -13,12 +13,13 @@ if [ -z "$(ls /tmp/runs/budget_*/pid 2>/dev/null)" ]; then
   timeout 200 python benchmarks/bench_minatar.py --field index_barrier --values on,off \
     --chunk-steps 50000 --chunks 2 --out $OUT/minatar_barrier > $OUT/minatar_barrier.log 2>&1
   echo "bench rc=$?"; tail -n 4 $OUT/minatar_barrier.log
-  STEPS=$(python - "$OUT/minatar_barrier/bench_minatar.json" "${MINATAR_S:-1100}" <<'PY'
+  NGAMES=$(echo ${GAMES:-breakout seaquest freeway spaceinvaders asterix} | wc -w)
+  STEPS=$(python - "$OUT/minatar_barrier/bench_minatar.json" "${MINATAR_S:-1100}" "$NGAMES" <<'PY'
 import json, sys
 rows = {r["value"]: r for r in json.load(open(sys.argv[1]))["rows"]}
-rate, budget = rows["on"]["sps_all_rows"], float(sys.argv[2])
+rate, budget, games = rows["on"]["sps_all_rows"], float(sys.argv[2]), int(sys.argv[3])
 fits = [s for s in (5_000_000, 4_000_000, 3_000_000, 2_000_000, 1_000_000, 500_000)
-        if 5 * (30 + rows["on"]["rows"] * s / rate) <= budget]
+        if games * (30 + rows["on"]["rows"] * s / rate) <= budget]
 print(fits[0] if fits else 500_000)
 PY
   ) || STEPS=500000
