@@ -28,27 +28,16 @@ import time
 from pathlib import Path
 
 
-def _int_range(text: str, what: str) -> tuple[int, int]:
+def _range(text: str, what: str, kind: type) -> tuple:
+    """``LOW,HIGH`` of ``kind`` (int for n_max, >= 1; float for d, > 0), LOW <= HIGH."""
     from anstep_jax.config import ConfigError
 
     try:
-        low, high = (int(x) for x in text.split(","))
+        low, high = (kind(x) for x in text.split(","))
     except ValueError:
-        raise ConfigError(f"{what} takes LOW,HIGH integers, got {text!r}") from None
-    if not 1 <= low <= high:
-        raise ConfigError(f"{what} needs 1 <= LOW <= HIGH, got {text!r}")
-    return low, high
-
-
-def _float_range(text: str, what: str) -> tuple[float, float]:
-    from anstep_jax.config import ConfigError
-
-    try:
-        low, high = (float(x) for x in text.split(","))
-    except ValueError:
-        raise ConfigError(f"{what} takes LOW,HIGH numbers, got {text!r}") from None
-    if not 0 < low <= high < float("inf"):
-        raise ConfigError(f"{what} needs 0 < LOW <= HIGH, got {text!r}")
+        raise ConfigError(f"{what} takes LOW,HIGH {'integers' if kind is int else 'numbers'}, got {text!r}") from None
+    if not ((1 <= low if kind is int else 0 < low) and low <= high < float("inf")):
+        raise ConfigError(f"{what} needs {'1 <=' if kind is int else '0 <'} LOW <= HIGH, got {text!r}")
     return low, high
 
 
@@ -104,8 +93,8 @@ def main(argv=None):
         fields = {**spec.get("config", {}), **parse_sets(args.set), "seed": args.seed}
         config_cls, _ = tune.make_agent(agent)
         config = from_dict(config_cls, fields) if args.config else None
-        n_range = _int_range(args.n_max_range, "--n-max-range") if args.n_max_range else None
-        d_range = _float_range(args.d_range, "--d-range") if args.d_range else None
+        n_range = _range(args.n_max_range, "--n-max-range", int) if args.n_max_range else None
+        d_range = _range(args.d_range, "--d-range", float) if args.d_range else None
     except ConfigError as e:
         p.error(str(e))
     args.agent = agent
