@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -12,6 +13,9 @@ try:
     from tests.scripts import load_script
 except ImportError:  # run from inside tests/
     from scripts import load_script
+
+
+ACROBOT = str(Path(__file__).resolve().parents[1] / "experiments" / "configs" / "acrobot.yaml")
 
 
 def load(name):
@@ -100,7 +104,7 @@ def test_tpe_on_an_experiment_files_task(tmp_path):
     """--config takes the task (agent, env, budget) from an experiment file, --set shrinks it and
     --n-max-range bounds the search: the trials and the summary say so."""
     mod = load("tpe_search")
-    summary = mod.main(["--config", "experiments/configs/acrobot.yaml", "--out", str(tmp_path),
+    summary = mod.main(["--config", ACROBOT, "--out", str(tmp_path),
                         "--set", "steps=2000", "--set", "eval_every=1000", "--set", "learning_starts=200",
                         "--set", "buffer_size=1000", "--set", "eval_episodes=1", "--trials", "2",
                         "--trials-per-batch", "2", "--seeds", "1", "--compare-fixed", "1",
@@ -122,7 +126,7 @@ def test_tpe_on_an_experiment_files_task(tmp_path):
 def test_tpe_config_file_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, argv, needle):
     mod = load("tpe_search")
     with pytest.raises(SystemExit) as stopped:
-        mod.main(["--config", "experiments/configs/acrobot.yaml", "--out", str(tmp_path / "never"), *argv])
+        mod.main(["--config", ACROBOT, "--out", str(tmp_path / "never"), *argv])
     assert stopped.value.code == 2
     assert needle in capsys.readouterr().err.strip().splitlines()[-1]
     assert not (tmp_path / "never").exists()
