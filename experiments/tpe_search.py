@@ -98,13 +98,11 @@ def main(argv=None):
     except ConfigError as e:
         p.error(str(e))
     args.agent = agent
-    if config is not None:
+    if config is not None or agent != "tabular":  # a file's task, or an agent's defaults
+        config = config if config is not None else config_cls(seed=args.seed)
         space = tune.SearchSpace()
-        if args.seeds is None:
+        if args.config and args.seeds is None:
             args.seeds = config.seeds
-    elif args.agent != "tabular":
-        config = config_cls(seed=args.seed)
-        space = tune.SearchSpace()
     elif args.quick:
         config = config_cls(steps=8_000, eval_every=2_000, buffer_size=8_000, learning_starts=500,
                             eval_episodes=4, seed=args.seed)
