@@ -110,7 +110,8 @@ def suite_section(suite_dir: Path) -> str:
         fixed = [v for v in finals if v.startswith("n=")]
         if adaptive and fixed:
             best = max(fixed, key=lambda v: finals[v].mean())
-            pois.append((task.name, best, probability_of_improvement(finals[adaptive[0]], finals[best])))
+            for a in adaptive:  # a grid of (n_max, d) gets one row per adaptive variant
+                pois.append((task.name, a, best, probability_of_improvement(finals[a], finals[best])))
         png = suite_dir / f"{task.name}.png"
         plotting.plot_curves(task_parts(task), png, title=f"{suite_dir.name}: {task.name}", prefix_runs=False)
         lines += [f"![{task.name}](results/{suite_dir.name}/{png.name})", ""]
@@ -120,10 +121,17 @@ def suite_section(suite_dir: Path) -> str:
             lines.append(f"| {v} | {iqm(np.concatenate(xs)):.3f} |")
         lines.append("")
     if pois:
-        lines += ["| task | best fixed n | P(adaptive > best fixed n) |", "|---|---|---|"]
-        for task, best, p in pois:
-            lines.append(f"| {task} | {best} | {p:.2f} |")
-        lines.append(f"\nMean over tasks: {np.mean([p for _, _, p in pois]):.2f}\n")
+        labels = list(dict.fromkeys(a for _, a, _, _ in pois))
+        if len(labels) == 1:
+            lines += ["| task | best fixed n | P(adaptive > best fixed n) |", "|---|---|---|"]
+            lines += [f"| {task} | {best} | {p:.2f} |" for task, _, best, p in pois]
+            lines.append(f"\nMean over tasks: {np.mean([p for *_, p in pois]):.2f}\n")
+        else:
+            lines += ["| task | adaptive variant | best fixed n | P(adaptive > best fixed n) |",
+                      "|---|---|---|---|"]
+            lines += [f"| {task} | {a} | {best} | {p:.2f} |" for task, a, best, p in pois]
+            means = ", ".join(f"{a} {np.mean([p for _, b, _, p in pois if b == a]):.2f}" for a in labels)
+            lines.append(f"\nMean over tasks: {means}\n")
     return "\n".join(lines)
 
 

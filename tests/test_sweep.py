@@ -136,6 +136,19 @@ def test_make_results_merges_the_programs_of_one_task(tmp_path):
         make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)])
 
 
+def test_make_results_reports_each_adaptive_variant_of_a_grid(tmp_path):
+    task = tmp_path / "results" / "grid" / "acrobot"
+    _write_part(task, {"adaptive d=0.1": [0.0, 0.5], "adaptive d=1": [3.0, 4.0],
+                       "n=1": [1.0, 2.0], "n=3": [0.0, 1.0]}, wall=5.0)
+    doc = tmp_path / "results.md"
+    assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    # each against the best fixed n (n=1, mean 1.5): d=0.1 loses every pair, d=1 wins every pair
+    assert "| acrobot | adaptive d=0.1 | n=1 | 0.00 |" in text, text
+    assert "| acrobot | adaptive d=1 | n=1 | 1.00 |" in text, text
+    assert "Mean over tasks: adaptive d=0.1 0.00, adaptive d=1 1.00" in text
+
+
 def test_collect_refuses_paths_as_names(tmp_path, capsys):
     run = tmp_path / "run"
     _write_part(run, {"n=1": [1.0]}, wall=1.0)
