@@ -244,3 +244,22 @@ def test_compare_and_make_results_report_one_auc(tmp_path):
     rows, _ = make_results.task_table(task)
     compare = {r["variant"]: r["auc"] for r in plotting.final_table([task])}
     assert {r["variant"]: r["auc"] for r in rows} == compare == {"n=1": 2.5}
+
+
+def test_shuffled_age_probe_leaves_age_based_variants_alone():
+    """experiments/probe_shuffled_age.py: whole-number and infinite decays get targets.adaptive_n
+    exactly; a decay ending in .5 gets about the same mix of n, no longer tied to age."""
+    import jax.numpy as jnp
+
+    from anstep_jax import targets
+
+    probe = load("probe_shuffled_age")
+    age = jnp.arange(1000, dtype=jnp.int32)
+    for decay in (250.0, 1.0, float("inf")):
+        np.testing.assert_array_equal(probe.shuffled_or_age_based_n(age, 8, decay),
+                                      targets.adaptive_n(age, 8, decay))
+    age_based = np.asarray(targets.adaptive_n(age, 8, 250.0))
+    shuffled = np.asarray(probe.shuffled_or_age_based_n(age, 8, 250.5))
+    assert abs(np.mean(shuffled) - np.mean(age_based)) < 0.1
+    assert abs(np.corrcoef(np.asarray(age), shuffled)[0, 1]) < 0.1 < -np.corrcoef(np.asarray(age), age_based)[0, 1]
+    assert targets.adaptive_n is probe._age_based  # loading the probe patches nothing

@@ -1,0 +1,48 @@
+"""Probe: does adaptive n-step's slower start on Acrobot come from *which* samples get a long n
+(the freshest), or only from mixing n within a batch?  (docs/analysis.md, Acrobot section.)
+
+Runs an experiment file through ``sweep.py`` with one change: an adaptive variant whose decay ``d``
+(in updates) ends in .5 takes its n from a pseudo-random age, uniform in [0, 4 d), in place of each
+sample's own policy age.  With d = 0.25 buffer spans, 4 d is the buffer's span, so the shuffled
+variant gets about the same mix of n as the age-based one once the buffer is full, but fresh and old
+samples alike.  Other variants (a fixed n has d = inf; an age-based d is a whole number) are
+untouched, so all of them run in one compiled program.
+
+    python experiments/probe_shuffled_age.py experiments/configs/acrobot_shuffled_age.yaml \\
+        --out runs/dqn/acrobot_shuffled_age
+
+A probe, not a feature: it patches ``anstep_jax.targets.adaptive_n`` in this process only.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+
+from anstep_jax import targets
+
+_age_based = targets.adaptive_n
+
+
+def shuffled_or_age_based_n(policy_age, n_max, decay):
+    """``targets.adaptive_n``, with ages replaced by a hash-uniform age in [0, 4 d) where d % 1 == 0.5."""
+    age = jnp.asarray(policy_age, jnp.float32)
+    decay_f = jnp.asarray(decay, jnp.float32)
+    index = jnp.arange(age.shape[-1], dtype=jnp.float32) if age.ndim else jnp.float32(0)
+    u = jnp.abs(jnp.sin(age * 12.9898 + index * 78.233) * 43758.5453) % 1.0  # a cheap hash
+    shuffled = jnp.mod(decay_f, 1.0) == 0.5
+    return _age_based(jnp.where(shuffled, u * 4.0 * decay_f, age), n_max, decay)
+
+
+def main(argv=None) -> int:
+    targets.adaptive_n = shuffled_or_age_based_n
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import sweep
+
+    return sweep.main(argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
