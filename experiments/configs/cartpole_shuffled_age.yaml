@@ -1,0 +1,18 @@
+# DQN on CartPole-v1: adaptive n (n_max 8, d = 250 updates = 0.25 buffer spans) against the same
+# target with each sample's age replaced by a random one (d = 250.5 marks it), beside n = 1 and
+# n = 3; 8 fresh seeds, one compiled program. Run ONLY through the probe, about 6 minutes on 2 cores:
+#   python experiments/probe_shuffled_age.py experiments/configs/cartpole_shuffled_age.yaml --out runs/dqn/cartpole_shuffled_age
+#   then: python experiments/collect.py runs/dqn/cartpole_shuffled_age dqn_cartpole_shuffled_age CartPole-v1
+agent: dqn
+config:
+  env: CartPole-v1
+  steps: 300000
+  seeds: 8
+  seed: 4000
+  eval_every: 25000
+  eval_episodes: 16
+variants:
+  - {label: adaptive, target: adaptive, n_max: 8, decay: 250, decay_unit: updates}
+  - {label: adaptive shuffled ages, target: adaptive, n_max: 8, decay: 250.5, decay_unit: updates}
+  - {label: n=1, target: nstep, n: 1}
+  - {label: n=3, target: nstep, n: 3}
