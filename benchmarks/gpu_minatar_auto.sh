@@ -25,12 +25,14 @@ rate, budget, games = rows["on"]["sps_all_rows"], float(sys.argv[2]), int(sys.ar
 per_game = lambda s: 30 + rows["on"]["rows"] * s / rate
 fits = [s for s in (5_000_000, 4_000_000, 3_000_000, 2_000_000, 1_000_000, 500_000)
         if games * per_game(s) <= budget]
-print(fits[0], games) if fits else print(500_000, min(games, int(budget // per_game(500_000))))
+if fits:
+    print(fits[0], games)
+else:
+    print(500_000, min(games, int(budget // per_game(500_000))))
 PY
   ) || { STEPS=500000; KEEP=0; }
-  GAMES=$(echo $GAMES | cut -d' ' -f1-"$((KEEP > 0 ? KEEP : 1))")
   if [ "${KEEP:-0}" -lt 1 ]; then echo "== MinAtar: no game fits MINATAR_S=${MINATAR_S:-1100} s; measurement only"; exit 0; fi
-  export GAMES
+  export GAMES=$(echo $GAMES | cut -d' ' -f1-"$KEEP")
 else
   STEPS=$(basename "$(dirname "$(ls /tmp/runs/budget_*/pid | head -n 1)")" | sed 's/budget_//')
 fi

@@ -122,16 +122,13 @@ def suite_section(suite_dir: Path) -> str:
         lines.append("")
     if pois:
         labels = list(dict.fromkeys(a for _, a, _, _ in pois))
-        if len(labels) == 1:
-            lines += ["| task | best fixed n | P(adaptive > best fixed n) |", "|---|---|---|"]
-            lines += [f"| {task} | {best} | {p:.2f} |" for task, _, best, p in pois]
-            lines.append(f"\nMean over tasks: {np.mean([p for *_, p in pois]):.2f}\n")
-        else:
-            lines += ["| task | adaptive variant | best fixed n | P(adaptive > best fixed n) |",
-                      "|---|---|---|---|"]
-            lines += [f"| {task} | {a} | {best} | {p:.2f} |" for task, a, best, p in pois]
-            means = ", ".join(f"{a} {np.mean([p for _, b, _, p in pois if b == a]):.2f}" for a in labels)
-            lines.append(f"\nMean over tasks: {means}\n")
+        grid = len(labels) > 1  # several adaptive variants: name each row's
+        lines += ["| task | " + ("adaptive variant | " if grid else "") + "best fixed n | P(adaptive > best fixed n) |",
+                  "|---|---|---|" + ("---|" if grid else "")]
+        lines += [f"| {task} | " + (f"{a} | " if grid else "") + f"{best} | {p:.2f} |" for task, a, best, p in pois]
+        means = ", ".join((f"{a} " if grid else "") + f"{np.mean([p for _, b, _, p in pois if b == a]):.2f}"
+                          for a in labels)
+        lines.append(f"\nMean over tasks: {means}\n")
     return "\n".join(lines)
 
 
