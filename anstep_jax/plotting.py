@@ -20,6 +20,22 @@ def read_curves(run_dir: Path | str) -> dict[str, dict[int, dict[int, float]]]:
     return out
 
 
+def merge_curves(run_dirs) -> dict[str, dict[int, dict[int, float]]]:
+    """``read_curves`` of several runs of one task, a variant's seeds pooled across them (more
+    seeds of a cell, run later as a program of their own). A seed of one variant in two runs is an
+    error: the runs would be counted twice."""
+    out: dict[str, dict[int, dict[int, float]]] = {}
+    for run_dir in run_dirs:
+        for variant, seeds in read_curves(run_dir).items():
+            pooled = out.setdefault(variant, {})
+            twice = sorted(set(pooled) & set(seeds))
+            if twice:
+                raise ValueError(f"variant {variant!r} has seed {twice[0]} in two programs "
+                                 f"({Path(run_dir)} and another)")
+            pooled.update(seeds)
+    return out
+
+
 def bootstrap_ci(values: np.ndarray, axis: int = 0, reps: int = 1000, level: float = 0.95,
                  seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Percentile bootstrap interval of the mean over ``axis`` (seeds)."""
@@ -48,16 +64,17 @@ def plot_curves(run_dirs, png_path, title: str = "", prefix_runs: bool = True) -
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     multi = prefix_runs and len(run_dirs) > 1
-    for run_dir in run_dirs:
-        for variant, seeds in read_curves(run_dir).items():
-            steps, mat = curve_arrays(seeds)
-            if len(steps) == 0:
-                continue
-            mean = mat.mean(axis=0)
-            lo, hi = bootstrap_ci(mat) if mat.shape[0] > 1 else (mean, mean)
-            label = f"{Path(run_dir).name}: {variant}" if multi else variant
-            (line,) = ax.plot(steps, mean, label=f"{label} ({mat.shape[0]} seeds)")
-            ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
+    # one curve per (run, variant), or, without run prefixes, per variant with its seeds pooled
+    curves = ([(f"{Path(d).name}: {v}" if multi else v, seeds) for d in run_dirs for v, seeds in read_curves(d).items()]
+              if prefix_runs else list(merge_curves(run_dirs).items()))
+    for label, seeds in curves:
+        steps, mat = curve_arrays(seeds)
+        if len(steps) == 0:
+            continue
+        mean = mat.mean(axis=0)
+        lo, hi = bootstrap_ci(mat) if mat.shape[0] > 1 else (mean, mean)
+        (line,) = ax.plot(steps, mean, label=f"{label} ({mat.shape[0]} seeds)")
+        ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
     ax.set_xlabel("environment steps per seed")
     ax.set_ylabel("evaluation return")
     ax.set_title(title)

@@ -3,9 +3,12 @@ docs/results/<suite>/<task>/ so the results table can be rebuilt without rerunni
 
     python experiments/collect.py runs/minatar/breakout minatar Breakout-MinAtar   # TASK: the env id
     python experiments/collect.py runs/sac/hopper_retrace sac hopper retrace   # a second program
+    python experiments/collect.py runs/seaquest_probe_cpu_6002 minatar_shuffled_age_cpu Seaquest-MinAtar seeds6002
 
 A fourth argument PART puts the run in ``<task>/<part>/``: a task whose variants ran as several
-programs (Retrace is its own) keeps one subdirectory per program and ``make results`` merges them.
+programs (Retrace is its own; more seeds of a cell, run later, are another) keeps one subdirectory
+per program, and ``make results`` merges their variants and pools a variant's seeds across them
+(a seed of one variant in two programs is an error).
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@
 
 Reads ``docs/results/<suite>/<task>/metrics.csv`` (+ ``summary.json``, ``config.json``), copied
 from run directories by ``experiments/collect.py``; a task run as several programs (Retrace is
-its own) keeps each in a subdirectory, ``<task>/<part>/``, and its variants are merged.  Per task and variant: final return (mean,
+its own, and more seeds of a cell run later are another) keeps each in a subdirectory,
+``<task>/<part>/``: its variants are merged and a variant's seeds pooled across programs.  Per task and variant: final return (mean,
 IQM, 95% bootstrap interval over seeds), area under the curve (mean return over the evaluation
 points), wall time and env steps/s.  Per suite: IQM of min-max normalised scores across tasks and
 the probability that adaptive beats the best fixed n (a seed of adaptive against a seed of the
@@ -36,28 +37,48 @@ def task_parts(task_dir: Path) -> list[Path]:
 
 
 def task_table(task_dir: Path) -> tuple[list[dict], dict]:
-    rows = []
-    finals = {}
+    """One row per variant of a task over all its programs. A variant whose seeds were run as
+    several programs (more seeds of a cell, run later) has its seeds pooled; a seed of one variant
+    in two programs is an error."""
+    try:
+        curves = plotting.merge_curves(task_parts(task_dir))
+    except ValueError as err:
+        raise SystemExit(f"make_results: {task_dir}: {err}") from None
+    rows, finals = [], {}
+    for variant, seeds in curves.items():
+        steps, mat = plotting.curve_arrays(seeds)
+        final = mat[:, -1]
+        lo, hi = plotting.bootstrap_ci(final[:, None]) if len(final) > 1 else ([final[0]], [final[0]])
+        finals[variant] = final
+        rows.append(dict(variant=variant, seeds=len(final), env_steps=int(steps[-1]),
+                         mean=float(final.mean()), iqm=iqm(final), lo=float(lo[0]), hi=float(hi[0]),
+                         auc=plotting.area_under_curve(mat)))
+    return rows, finals
+
+
+def task_programs(task_dir: Path) -> list[dict]:
+    """One entry per program (run directory) of a task: its variants and seeds, wall time, env
+    steps/s, device, status, and how far it got against its plan."""
+    programs = []
     for part in task_parts(task_dir):
         curves = plotting.read_curves(part)
         summary = json.loads((part / "summary.json").read_text()) if (part / "summary.json").exists() else {}
         config = json.loads((part / "config.json").read_text()) if (part / "config.json").exists() else {}
-        device = config.get("versions", {}).get("devices")
-        for variant, seeds in curves.items():
-            if variant in finals:
-                raise SystemExit(f"make_results: variant {variant!r} of {task_dir} is in two programs")
-            steps, mat = plotting.curve_arrays(seeds)
-            final = mat[:, -1]
-            lo, hi = plotting.bootstrap_ci(final[:, None]) if len(final) > 1 else ([final[0]], [final[0]])
-            finals[variant] = final
-            rows.append(dict(variant=variant, seeds=len(final), env_steps=int(steps[-1]),
-                             mean=float(final.mean()), iqm=iqm(final), lo=float(lo[0]), hi=float(hi[0]),
-                             auc=plotting.area_under_curve(mat), wall_s=summary.get("wall_s"), sps=summary.get("sps"),
-                             part=part.name if part != task_dir else None,
-                             device=device, status=summary.get("status"),
+        reached = [int(plotting.curve_arrays(seeds)[0][-1]) for seeds in curves.values()]
+        programs.append(dict(variants=list(curves), seeds=sorted({s for c in curves.values() for s in c}),
+                             env_steps=min(reached) if reached else 0,
+                             wall_s=summary.get("wall_s"), sps=summary.get("sps"),
+                             device=config.get("versions", {}).get("devices"), status=summary.get("status"),
                              evals=(summary.get("evaluations_done"), summary.get("evaluations_total")),
                              planned_steps=config.get("config", {}).get("steps")))
-    return rows, finals
+    return programs
+
+
+def seed_span(seeds: list[int]) -> str:
+    """``6000-6003`` for a run of consecutive seeds, else ``0, 2, 5``."""
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ", ".join(map(str, seeds))
 
 
 def probability_of_improvement(a: np.ndarray, b: np.ndarray) -> float:
@@ -78,28 +99,25 @@ def suite_section(suite_dir: Path) -> str:
         for r in rows:
             lines.append(f"| {r['variant']} | {r['seeds']} | {r['env_steps']:,} | {r['mean']:.2f} | "
                          f"{r['iqm']:.2f} | [{r['lo']:.2f}, {r['hi']:.2f}] | {r['auc']:.2f} |")
-        seen = set()
-        for r in rows:
-            if r["part"] in seen:
-                continue
-            seen.add(r["part"])
-            variants = [x["variant"] for x in rows if x["part"] == r["part"]]
-            names = ", ".join(variants)
-            if r["wall_s"]:
-                together = "for all of them in one program" if len(variants) > 1 else "in its own program"
-                lines.append(f"\n{names}: wall {r['wall_s']:.0f} s {together}"
-                             + (f", {r['sps']:,.0f} env steps/s over all rows" if r["sps"] else "")
-                             + (f" ({r['device']})" if r["device"] else ""))
-            elif r["device"]:
-                lines.append(f"\n{names}: one program ({r['device']}); no summary.json (the process "
+        programs = task_programs(task)
+        split = len({v for p in programs for v in p["variants"]}) < sum(len(p["variants"]) for p in programs)
+        for p in programs:
+            names = ", ".join(p["variants"]) + (f" (seeds {seed_span(p['seeds'])})" if split else "")
+            if p["wall_s"]:
+                together = "for all of them in one program" if len(p["variants"]) > 1 else "in its own program"
+                lines.append(f"\n{names}: wall {p['wall_s']:.0f} s {together}"
+                             + (f", {p['sps']:,.0f} env steps/s over all rows" if p["sps"] else "")
+                             + (f" ({p['device']})" if p["device"] else ""))
+            elif p["device"]:
+                lines.append(f"\n{names}: one program ({p['device']}); no summary.json (the process "
                              "was killed before writing it), so no wall time")
-            planned = r["planned_steps"]
-            short = planned is not None and r["env_steps"] < planned
-            if r["status"] not in (None, "complete") or short:
-                done, total = r["evals"]
+            planned = p["planned_steps"]
+            short = planned is not None and p["env_steps"] < planned
+            if p["status"] not in (None, "complete") or short:
+                done, total = p["evals"]
                 counts = f"{done} of {total} evaluations, " if done is not None else ""
-                lines.append(f"\n**Cut short ({r['status'] or 'killed'})**: {counts}"
-                             f"{r['env_steps']:,} of {planned:,} planned env steps per seed; "
+                lines.append(f"\n**Cut short ({p['status'] or 'killed'})**: {counts}"
+                             f"{p['env_steps']:,} of {planned:,} planned env steps per seed; "
                              "the exploration schedule and every other setting are those of the full run.")
         lines.append("")
         all_final = np.concatenate(list(finals.values()))

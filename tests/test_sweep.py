@@ -136,6 +136,30 @@ def test_make_results_merges_the_programs_of_one_task(tmp_path):
         make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)])
 
 
+def test_make_results_pools_the_seeds_of_a_variant_run_as_two_programs(tmp_path):
+    """More seeds of a cell, run later as a program of their own: one row per variant over all
+    seeds, each program's wall time named with its seeds; a seed in both programs is refused."""
+    task = tmp_path / "results" / "probe" / "seaquest"
+    _write_part(task, {"adaptive": [3.0, 4.0], "n=1": [1.0, 2.0]}, wall=11.0)
+    later = task / "seeds2"
+    _write_part(later, {"adaptive": [5.0, 8.0], "n=1": [0.0, 1.0]}, wall=22.0)
+    text = (later / "metrics.csv").read_text().splitlines()
+    renumbered = [text[0]] + [",".join(f if i != 2 else str(int(f) + 2) for i, f in enumerate(line.split(",")))
+                              for line in text[1:]]
+    (later / "metrics.csv").write_text("\n".join(renumbered) + "\n")
+    rows, finals = make_results.task_table(task)
+    assert {r["variant"]: (r["seeds"], r["mean"]) for r in rows} == {"adaptive": (4, 5.0), "n=1": (4, 1.0)}
+    assert sorted(finals["adaptive"]) == [3.0, 4.0, 5.0, 8.0]
+    doc = tmp_path / "results.md"
+    assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 0
+    out = doc.read_text()
+    assert "| adaptive | 4 | 200 | 5.00 |" in out, out
+    assert "adaptive, n=1 (seeds 0, 1): wall 11 s" in out and "adaptive, n=1 (seeds 2, 3): wall 22 s" in out
+    (later / "metrics.csv").write_text((task / "metrics.csv").read_text())  # seeds 0, 1 again
+    with pytest.raises(SystemExit, match="seed 0 in two programs"):
+        make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)])
+
+
 def test_make_results_reports_each_adaptive_variant_of_a_grid(tmp_path):
     task = tmp_path / "results" / "grid" / "acrobot"
     _write_part(task, {"adaptive d=0.1": [0.0, 0.5], "adaptive d=1": [3.0, 4.0],
