@@ -62,11 +62,12 @@ def task_programs(task_dir: Path) -> list[dict]:
     programs = []
     for part in task_parts(task_dir):
         curves = plotting.read_curves(part)
+        if not curves:  # killed before its first evaluation: nothing of it is in the table
+            continue
         summary = json.loads((part / "summary.json").read_text()) if (part / "summary.json").exists() else {}
         config = json.loads((part / "config.json").read_text()) if (part / "config.json").exists() else {}
-        reached = [int(plotting.curve_arrays(seeds)[0][-1]) for seeds in curves.values()]
         programs.append(dict(variants=list(curves), seeds=sorted({s for c in curves.values() for s in c}),
-                             env_steps=min(reached) if reached else 0,
+                             env_steps=min(int(plotting.curve_arrays(seeds)[0][-1]) for seeds in curves.values()),
                              wall_s=summary.get("wall_s"), sps=summary.get("sps"),
                              device=config.get("versions", {}).get("devices"), status=summary.get("status"),
                              evals=(summary.get("evaluations_done"), summary.get("evaluations_total")),
