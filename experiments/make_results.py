@@ -103,7 +103,7 @@ def suite_section(suite_dir: Path) -> str:
         programs = task_programs(task)
         split = len({v for p in programs for v in p["variants"]}) < sum(len(p["variants"]) for p in programs)
         for p in programs:
-            names = ", ".join(p["variants"]) + (f" (seeds {seed_span(p['seeds'])})" if split else "")
+            names = ", ".join(p["variants"]) + (f" (seed{'s' * (len(p['seeds']) > 1)} {seed_span(p['seeds'])})" if split else "")
             if p["wall_s"]:
                 together = "for all of them in one program" if len(p["variants"]) > 1 else "in its own program"
                 lines.append(f"\n{names}: wall {p['wall_s']:.0f} s {together}"

@@ -5,7 +5,7 @@
 # Regenerate one variant (n=1, n=2 or n=3; --set seed=7001 for the second seed):
 #   python experiments/sweep.py experiments/configs/minatar_seaquest_fixed_n_alone.yaml --only n=2 --seeds 1 --out runs/seaquest_n2_cpu
 #   then: python experiments/collect.py runs/seaquest_n2_cpu dqn_seaquest_alone_cpu Seaquest-MinAtar n2
-#   (seed 7001 runs go to the suite dqn_seaquest_alone_cpu_seed7001: one suite holds one run per label)
+#   (a seed 7001 run goes to the part n2_seed7001 etc.: make results pools a variant's seeds across parts)
 agent: dqn
 config:
   env: Seaquest-MinAtar
