@@ -64,9 +64,10 @@ def plot_curves(run_dirs, png_path, title: str = "", prefix_runs: bool = True) -
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     multi = prefix_runs and len(run_dirs) > 1
-    # one curve per (run, variant), or, without run prefixes, per variant with its seeds pooled
-    curves = ([(f"{Path(d).name}: {v}" if multi else v, seeds) for d in run_dirs for v, seeds in read_curves(d).items()]
-              if prefix_runs else list(merge_curves(run_dirs).items()))
+    if prefix_runs:  # one curve per (run, variant)
+        curves = [(f"{Path(d).name}: {v}" if multi else v, seeds) for d in run_dirs for v, seeds in read_curves(d).items()]
+    else:  # one curve per variant, its seeds pooled across the runs
+        curves = list(merge_curves(run_dirs).items())
     for label, seeds in curves:
         steps, mat = curve_arrays(seeds)
         if len(steps) == 0:

@@ -107,13 +107,13 @@ def test_state_bytes_counts_every_row(tmp_path):
     assert run_lib.state_bytes(trainer, 7) == 7 * one
 
 
-def _write_part(path: Path, variants: dict[str, list[float]], wall: float) -> None:
+def _write_part(path: Path, variants: dict[str, list[float]], wall: float, first_seed: int = 0) -> None:
     path.mkdir(parents=True)
     with (path / "metrics.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["chunk", "env_steps", "seed", "variant", "eval_return"])
         for v, finals in variants.items():
-            for seed, f in enumerate(finals):
+            for seed, f in enumerate(finals, start=first_seed):
                 w.writerow([0, 100, seed, v, f / 2])
                 w.writerow([1, 200, seed, v, f])
     (path / "summary.json").write_text(json.dumps({"wall_s": wall, "sps": 1000.0}))
@@ -142,11 +142,7 @@ def test_make_results_pools_the_seeds_of_a_variant_run_as_two_programs(tmp_path)
     task = tmp_path / "results" / "probe" / "seaquest"
     _write_part(task, {"adaptive": [3.0, 4.0], "n=1": [1.0, 2.0]}, wall=11.0)
     later = task / "seeds2"
-    _write_part(later, {"adaptive": [5.0, 8.0], "n=1": [0.0, 1.0]}, wall=22.0)
-    text = (later / "metrics.csv").read_text().splitlines()
-    renumbered = [text[0]] + [",".join(f if i != 2 else str(int(f) + 2) for i, f in enumerate(line.split(",")))
-                              for line in text[1:]]
-    (later / "metrics.csv").write_text("\n".join(renumbered) + "\n")
+    _write_part(later, {"adaptive": [5.0, 8.0], "n=1": [0.0, 1.0]}, wall=22.0, first_seed=2)
     rows, finals = make_results.task_table(task)
     assert {r["variant"]: (r["seeds"], r["mean"]) for r in rows} == {"adaptive": (4, 5.0), "n=1": (4, 1.0)}
     assert sorted(finals["adaptive"]) == [3.0, 4.0, 5.0, 8.0]
