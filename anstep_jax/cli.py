@@ -158,6 +158,9 @@ def build_parser(load: str | None = "all") -> argparse.ArgumentParser:
 
     compare = sub.add_parser("compare", allow_abbrev=False, help="final-return table of several runs")
     compare.add_argument("runs", nargs="+", help="run directories")
+    compare.add_argument("--paired", metavar="VARIANT", default=None,
+                         help="also print VARIANT minus every other variant, seed by seed (AUC and final "
+                              "return: mean +- SE, seeds ahead), the runs' seeds pooled")
     return parser
 
 
@@ -246,7 +249,18 @@ def main(argv=None) -> int:
             from anstep_jax import plotting
 
             _check_runs(args.runs)
+            curves = None
+            if args.paired is not None:
+                try:
+                    curves = plotting.merge_curves(args.runs)
+                    paired = plotting.paired_differences(curves, args.paired)
+                except ValueError as err:
+                    raise ConfigError(f"--paired: {err}") from None
             print(plotting.format_table(plotting.final_table(args.runs)))
+            if curves is not None:
+                print()
+                print(plotting.format_paired(paired, args.paired) if paired
+                      else f"no variant shares two or more seeds with {args.paired!r}")
             return 0
         raise ConfigError(f"cannot run {args.command!r} from here")
     except ConfigError as e:

@@ -121,6 +121,52 @@ def final_table(run_dirs) -> list[dict]:
     return rows
 
 
+def paired_differences(curves: dict[str, dict[int, dict[int, float]]], reference: str) -> list[dict]:
+    """Seed-by-seed differences ``reference - variant`` of the area under the curve and of the final
+    return, for every other variant of ``curves`` (``read_curves`` / ``merge_curves``).
+
+    Variants of one program share each seed's keys, so pairing by seed removes the seed's own
+    luck from the comparison. Only seeds both variants have, and evaluation points both have on all
+    of them, enter; a variant with fewer than two such seeds is left out (no standard error).
+    Per variant: ``seeds``, ``env_steps`` (the last common evaluation point) and, for ``auc`` and
+    ``final``, the mean difference, its standard error (``*_se``) and the number of seeds on
+    which ``reference`` is ahead (``*_wins``)."""
+    if reference not in curves:
+        raise ValueError(f"no variant {reference!r} (the variants are {', '.join(curves)})")
+    ref = curves[reference]
+    rows = []
+    for variant, seeds in curves.items():
+        common = sorted(set(ref) & set(seeds)) if variant != reference else []
+        if len(common) < 2:
+            continue
+        steps = sorted(set.intersection(*(set(c[s]) for c in (ref, seeds) for s in common)))
+        if not steps:
+            continue
+        a = np.array([[ref[s][t] for t in steps] for s in common], np.float64)
+        b = np.array([[seeds[s][t] for t in steps] for s in common], np.float64)
+        row = dict(variant=variant, seeds=len(common), env_steps=int(steps[-1]))
+        for name, diff in (("auc", a.mean(axis=1) - b.mean(axis=1)), ("final", a[:, -1] - b[:, -1])):
+            row[name] = float(diff.mean())
+            row[f"{name}_se"] = float(diff.std(ddof=1) / np.sqrt(len(diff)))
+            row[f"{name}_wins"] = int((diff > 0).sum())
+        rows.append(row)
+    return rows
+
+
+def format_paired(rows: list[dict], reference: str) -> str:
+    """Markdown table of ``paired_differences``: mean +- SE (in SEs), and seeds where the
+    reference is ahead."""
+    def cell(r, name):
+        se = r[f"{name}_se"]
+        ratio = f", {r[name] / se:+.1f} SE" if se > 0 else ""
+        return f"{r[name]:+.2f} +- {se:.2f}{ratio} | {r[f'{name}_wins']}/{r['seeds']}"
+
+    lines = [f"| {reference} minus | seeds | AUC difference | ahead | final difference | ahead |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['variant']} | {r['seeds']} | {cell(r, 'auc')} | {cell(r, 'final')} |" for r in rows]
+    return "\n".join(lines)
+
+
 def format_table(rows: list[dict]) -> str:
     head = "| run | variant | seeds | env steps | final return (mean) | 95% CI | IQM | AUC (mean over evals) |"
     sep = "|---|---|---|---|---|---|---|---|"

@@ -9,7 +9,10 @@ its own, and more seeds of a cell run later are another) keeps each in a subdire
 IQM, 95% bootstrap interval over seeds), area under the curve (mean return over the evaluation
 points), wall time and env steps/s.  Per suite: IQM of min-max normalised scores across tasks and
 the probability that adaptive beats the best fixed n (a seed of adaptive against a seed of the
-fixed n that is best on that task, averaged over tasks; Agarwal et al. 2021).
+fixed n that is best on that task, averaged over tasks; Agarwal et al. 2021). Where a task has a
+variant named ``adaptive``: its difference from every other variant seed by seed (area under the
+curve and final return, mean +- SE, seeds ahead; ``anstep compare --paired adaptive`` prints the
+same for run directories).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 
 iqm = plotting.iqm  # one definition for make_results and anstep compare
+PAIRED_REFERENCE = "adaptive"  # the variant each task's paired table subtracts from
 
 
 def task_parts(task_dir: Path) -> list[Path]:
@@ -36,14 +40,20 @@ def task_parts(task_dir: Path) -> list[Path]:
     return parts + sorted(p for p in task_dir.iterdir() if p.is_dir() and (p / "metrics.csv").exists())
 
 
+def task_curves(task_dir: Path) -> dict:
+    """``plotting.merge_curves`` over a task's programs; a seed of one variant in two programs
+    stops ``make results`` with the task's name."""
+    try:
+        return plotting.merge_curves(task_parts(task_dir))
+    except ValueError as err:
+        raise SystemExit(f"make_results: {task_dir}: {err}") from None
+
+
 def task_table(task_dir: Path) -> tuple[list[dict], dict]:
     """One row per variant of a task over all its programs. A variant whose seeds were run as
     several programs (more seeds of a cell, run later) has its seeds pooled; a seed of one variant
     in two programs is an error."""
-    try:
-        curves = plotting.merge_curves(task_parts(task_dir))
-    except ValueError as err:
-        raise SystemExit(f"make_results: {task_dir}: {err}") from None
+    curves = task_curves(task_dir)
     rows, finals = [], {}
     for variant, seeds in curves.items():
         steps, mat = plotting.curve_arrays(seeds)
@@ -120,6 +130,10 @@ def suite_section(suite_dir: Path) -> str:
                 lines.append(f"\n**Cut short ({p['status'] or 'killed'})**: {counts}"
                              f"{p['env_steps']:,} of {planned:,} planned env steps per seed; "
                              "the exploration schedule and every other setting are those of the full run.")
+        paired = plotting.paired_differences(task_curves(task), PAIRED_REFERENCE) if PAIRED_REFERENCE in finals else []
+        if paired:  # seed by seed: each seed's keys are shared by the variants of a program
+            lines += ["", f"Paired by seed ({PAIRED_REFERENCE} minus each variant; mean +- SE over the seeds both have):",
+                      "", plotting.format_paired(paired, PAIRED_REFERENCE)]
         lines.append("")
         all_final = np.concatenate(list(finals.values()))
         lo, hi = all_final.min(), all_final.max()

@@ -142,6 +142,24 @@ def test_compare_two_runs(two_runs, capsys):
     assert body[1].startswith("| run_b | n=2 |")
 
 
+def test_compare_paired_subtracts_seed_by_seed(two_runs, capsys):
+    """run_a's variant minus run_b's, pooled over the two runs: the same numbers as
+    plotting.paired_differences on the merged curves; an unknown variant is one line."""
+    from anstep_jax import plotting
+
+    curves = plotting.merge_curves(two_runs)
+    ref = next(v for v in curves if v.startswith("adaptive"))
+    assert cli.main(["compare", *map(str, two_runs), "--paired", ref]) == 0
+    out = capsys.readouterr().out
+    (row,) = plotting.paired_differences(curves, ref)
+    assert row["variant"] == "n=2" and row["seeds"] == 3
+    assert f"| {ref} minus | seeds | AUC difference |" in out
+    assert f"| n=2 | 3 | {row['auc']:+.2f} +- {row['auc_se']:.2f}" in out, out
+    assert _exit_code(lambda: cli.main(["compare", *map(str, two_runs), "--paired", "n=7"])) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("anstep: error: --paired: no variant 'n=7'"), err
+
+
 def test_bootstrap_band_brackets_the_mean():
     import numpy as np
 

@@ -286,3 +286,71 @@ def test_shuffled_age_probe_leaves_age_based_variants_alone():
     assert abs(np.mean(reversed_n) - np.mean(age_based)) < 0.1
     assert np.all(np.diff(reversed_n) >= 0) and reversed_n[0] == 1 and reversed_n[-1] == 8
     assert targets.adaptive_n is probe._age_based  # loading the probe patches nothing
+
+
+def _paired_reference(ref, other):
+    """Plain-Python reference for plotting.paired_differences: per common seed, the mean over the
+    evaluation points both variants have on every common seed, and the last of them."""
+    seeds = sorted(set(ref) & set(other))
+    steps = sorted(set.intersection(*[set(c[s]) for c in (ref, other) for s in seeds]))
+    out = {}
+    for name in ("auc", "final"):
+        diffs = []
+        for s in seeds:
+            a = [ref[s][t] for t in steps]
+            b = [other[s][t] for t in steps]
+            diffs.append(sum(a) / len(a) - sum(b) / len(b) if name == "auc" else a[-1] - b[-1])
+        mean = sum(diffs) / len(diffs)
+        var = sum((d - mean) ** 2 for d in diffs) / (len(diffs) - 1)
+        out[name] = (mean, (var / len(diffs)) ** 0.5, sum(d > 0 for d in diffs))
+    return len(seeds), steps[-1], out
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_paired_differences_match_a_plain_reference(data):
+    """Random seed sets that overlap in part, and a seed of one variant missing an evaluation
+    point: only common seeds and common points enter, as the plain reference computes them."""
+    values = st.floats(-1e3, 1e3, allow_nan=False, width=32)
+    steps = [100, 200, 300]
+
+    def variant():
+        seeds = data.draw(st.sets(st.integers(0, 5), min_size=2, max_size=6))
+        return {s: {t: data.draw(values) for t in steps} for s in seeds}
+
+    ref, other = variant(), variant()
+    if data.draw(st.booleans()):  # one of ref's seeds lacks the middle evaluation
+        del ref[min(ref)][200]
+    curves = {"adaptive": ref, "n=1": other}
+    rows = plotting.paired_differences(curves, "adaptive")
+    if len(set(ref) & set(other)) < 2:
+        assert rows == []
+        return
+    seeds, last, want = _paired_reference(ref, other)
+    (row,) = rows
+    assert (row["variant"], row["seeds"], row["env_steps"]) == ("n=1", seeds, last)
+    for name, (mean, se, wins) in want.items():
+        assert row[name] == pytest.approx(mean, rel=1e-9, abs=1e-6)
+        assert row[f"{name}_se"] == pytest.approx(se, rel=1e-9, abs=1e-6)
+        assert row[f"{name}_wins"] == wins
+
+
+def test_paired_differences_name_a_missing_reference():
+    with pytest.raises(ValueError, match="no variant 'adaptive' .*n=1, n=3"):
+        plotting.paired_differences({"n=1": {0: {1: 0.0}}, "n=3": {0: {1: 0.0}}}, "adaptive")
+
+
+def test_make_results_prints_adaptive_minus_each_variant_by_seed(tmp_path):
+    """Seed 0: adaptive 3 vs n=1 1 (curves 1.5, 3 and 0.5, 1), seed 1: 4 vs 2 (2, 4 and 1, 2):
+    final differences 2, 2 (SE 0), AUC differences 1.5, 1.5."""
+    task = tmp_path / "results" / "probe" / "seaquest"
+    _write_part(task, {"adaptive": [3.0, 4.0], "n=1": [1.0, 2.0]}, wall=11.0)
+    doc = tmp_path / "results.md"
+    assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    assert "| adaptive minus | seeds | AUC difference | ahead | final difference | ahead |" in text, text
+    assert "| n=1 | 2 | +1.50 +- 0.00 | 2/2 | +2.00 +- 0.00 | 2/2 |" in text, text
+    grid = tmp_path / "results" / "grid" / "acrobot"  # no variant named adaptive: no paired table
+    _write_part(grid, {"adaptive d=1": [3.0, 4.0], "n=1": [1.0, 2.0]}, wall=5.0)
+    assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 0
+    assert doc.read_text().count("| adaptive minus |") == 1
