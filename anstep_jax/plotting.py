@@ -48,6 +48,24 @@ def bootstrap_ci(values: np.ndarray, axis: int = 0, reps: int = 1000, level: flo
     return lo, hi
 
 
+def stratified_bootstrap_ci(groups, statistic, reps: int = 1000, level: float = 0.95,
+                            seed: int = 0) -> tuple[float, float]:
+    """Percentile interval of ``statistic`` over tasks, resampling seeds within each task only.
+
+    ``groups`` holds one tuple of per-seed arrays per task (e.g. one variant's normalised final
+    returns, or adaptive's and the best fixed n's); each array is resampled with replacement on its
+    own, so a resample never moves a seed from one task to another (the stratified bootstrap of
+    Agarwal et al. 2021). ``statistic`` maps the list of resampled tuples to a number. With one task
+    and one array, the draws are those of :func:`bootstrap_ci` with the same ``seed``."""
+    rng = np.random.default_rng(seed)
+    groups = [tuple(np.asarray(a, np.float64) for a in g) for g in groups]
+    draws = [tuple(rng.integers(0, len(a), size=(reps, len(a))) for a in g) for g in groups]
+    stats = [statistic([tuple(a[i[r]] for a, i in zip(g, d)) for g, d in zip(groups, draws)])
+             for r in range(reps)]
+    lo, hi = np.percentile(stats, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
+    return float(lo), float(hi)
+
+
 def curve_arrays(seed_curves: dict[int, dict[int, float]]) -> tuple[np.ndarray, np.ndarray]:
     """Steps common to all seeds and the [seeds, steps] return matrix."""
     steps = sorted(set.intersection(*(set(c) for c in seed_curves.values())))

@@ -9,7 +9,8 @@ its own, and more seeds of a cell run later are another) keeps each in a subdire
 IQM, 95% bootstrap interval over seeds), area under the curve (mean return over the evaluation
 points), wall time and env steps/s.  Per suite: IQM of min-max normalised scores across tasks and
 the probability that adaptive beats the best fixed n (a seed of adaptive against a seed of the
-fixed n that is best on that task, averaged over tasks; Agarwal et al. 2021). Where a task has a
+fixed n that is best on that task, averaged over tasks; Agarwal et al. 2021), each with a 95%
+stratified bootstrap interval (seeds resampled within each task). Where a task has a
 variant named ``adaptive``: its difference from every other variant seed by seed (area under the
 curve and final return, mean +- SE, seeds ahead; ``anstep compare --paired adaptive`` prints the
 same for run directories).
@@ -98,6 +99,16 @@ def probability_of_improvement(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.mean((a > b) + 0.5 * (a == b)))
 
 
+def pooled_iqm(groups) -> float:
+    """IQM over every task's seeds together (``groups``: one 1-tuple of scores per task)."""
+    return iqm(np.concatenate([g[0] for g in groups]))
+
+
+def mean_probability_of_improvement(pairs) -> float:
+    """P(adaptive > best fixed n) averaged over tasks (``pairs``: (adaptive, best) per task)."""
+    return float(np.mean([probability_of_improvement(a, b) for a, b in pairs]))
+
+
 def suite_section(suite_dir: Path) -> str:
     lines = [f"### {suite_dir.name}", ""]
     tasks = sorted(p for p in suite_dir.iterdir() if p.is_dir() and task_parts(p))
@@ -144,24 +155,30 @@ def suite_section(suite_dir: Path) -> str:
         if adaptive and fixed:
             best = max(fixed, key=lambda v: finals[v].mean())
             for a in adaptive:  # a grid of (n_max, d) gets one row per adaptive variant
-                pois.append((task.name, a, best, probability_of_improvement(finals[a], finals[best])))
+                pois.append((task.name, a, best, probability_of_improvement(finals[a], finals[best]),
+                             (finals[a], finals[best])))
         png = suite_dir / f"{task.name}.png"
         plotting.plot_curves(task_parts(task), png, title=f"{suite_dir.name}: {task.name}", prefix_runs=False)
         lines += [f"![{task.name}](results/{suite_dir.name}/{png.name})", ""]
     if len(tasks) > 1 or pois:
-        lines += ["**Aggregate**", "", "| variant | IQM of min-max normalised final return across tasks |", "|---|---|"]
+        lines += ["**Aggregate** (95% intervals: stratified bootstrap, seeds resampled within each task)", "",
+                  "| variant | IQM of min-max normalised final return across tasks | 95% CI |", "|---|---|---|"]
         for v, xs in normalised.items():
-            lines.append(f"| {v} | {iqm(np.concatenate(xs)):.3f} |")
+            lo, hi = plotting.stratified_bootstrap_ci([(x,) for x in xs], pooled_iqm)
+            lines.append(f"| {v} | {iqm(np.concatenate(xs)):.3f} | [{lo:.3f}, {hi:.3f}] |")
         lines.append("")
     if pois:
-        labels = list(dict.fromkeys(a for _, a, _, _ in pois))
+        labels = list(dict.fromkeys(a for _, a, _, _, _ in pois))
         grid = len(labels) > 1  # several adaptive variants: name each row's
         lines += ["| task | " + ("adaptive variant | " if grid else "") + "best fixed n | P(adaptive > best fixed n) |",
                   "|---|---|---|" + ("---|" if grid else "")]
-        lines += [f"| {task} | " + (f"{a} | " if grid else "") + f"{best} | {p:.2f} |" for task, a, best, p in pois]
-        means = ", ".join((f"{a} " if grid else "") + f"{np.mean([p for _, b, _, p in pois if b == a]):.2f}"
-                          for a in labels)
-        lines.append(f"\nMean over tasks: {means}\n")
+        lines += [f"| {task} | " + (f"{a} | " if grid else "") + f"{best} | {p:.2f} |" for task, a, best, p, _ in pois]
+        means = []
+        for a in labels:
+            pairs = [pair for _, b, _, _, pair in pois if b == a]
+            lo, hi = plotting.stratified_bootstrap_ci(pairs, mean_probability_of_improvement)
+            means.append((f"{a} " if grid else "") + f"{mean_probability_of_improvement(pairs):.2f} [{lo:.2f}, {hi:.2f}]")
+        lines.append(f"\nMean over tasks (95% CI): {', '.join(means)}\n")
     return "\n".join(lines)
 
 

@@ -354,3 +354,38 @@ def test_make_results_prints_adaptive_minus_each_variant_by_seed(tmp_path):
     _write_part(grid, {"adaptive d=1": [3.0, 4.0], "n=1": [1.0, 2.0]}, wall=5.0)
     assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 0
     assert doc.read_text().count("| adaptive minus |") == 1
+
+
+def test_stratified_bootstrap_with_one_task_is_the_plain_bootstrap():
+    x = np.random.default_rng(3).normal(size=8)
+    lo, hi = plotting.stratified_bootstrap_ci([(x,)], lambda gs: float(gs[0][0].mean()), seed=5)
+    want_lo, want_hi = plotting.bootstrap_ci(x[:, None], seed=5)
+    assert (lo, hi) == pytest.approx((float(want_lo[0]), float(want_hi[0])), rel=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=6), min_size=1, max_size=4))
+def test_stratified_bootstrap_never_moves_seeds_between_tasks(tasks):
+    """Each task a constant (its first value): a resample inside each task leaves every task's mean
+    as it is, so the mean over tasks has a zero-width interval. Pooling the seeds of all tasks
+    before resampling (no strata) would not."""
+    groups = [(np.full(len(t), t[0]),) for t in tasks]
+    lo, hi = plotting.stratified_bootstrap_ci(groups, lambda gs: float(np.mean([g[0].mean() for g in gs])), reps=50)
+    want = float(np.mean([t[0] for t in tasks]))
+    assert lo == pytest.approx(want, abs=1e-9) and hi == pytest.approx(want, abs=1e-9)
+
+
+def test_make_results_aggregate_has_stratified_intervals(tmp_path):
+    """Two tasks; on each, adaptive's seeds all beat n=1's, so P(adaptive > n=1) is 1 in every
+    resample and its interval is [1, 1]; the IQM intervals bracket the point IQM."""
+    for task in ("hopper", "walker"):
+        _write_part(tmp_path / "results" / "sac" / task, {"adaptive": [3.0, 4.0, 5.0], "n=1": [0.0, 1.0, 2.0]}, wall=1.0)
+    doc = tmp_path / "results.md"
+    assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    assert "Mean over tasks (95% CI): 1.00 [1.00, 1.00]" in text, text
+    rows = [line for line in text.splitlines() if line.startswith("| adaptive | ") and line.count("|") == 4]
+    (row,) = rows
+    point, interval = row.split("|")[2:4]
+    lo, hi = map(float, interval.strip(" []").split(","))
+    assert lo <= float(point) <= hi and lo < hi
