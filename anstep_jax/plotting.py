@@ -60,8 +60,8 @@ def stratified_bootstrap_ci(groups, statistic, reps: int = 1000, level: float = 
     rng = np.random.default_rng(seed)
     groups = [tuple(np.asarray(a, np.float64) for a in g) for g in groups]
     draws = [tuple(rng.integers(0, len(a), size=(reps, len(a))) for a in g) for g in groups]
-    stats = [statistic([tuple(a[i[r]] for a, i in zip(g, d)) for g, d in zip(groups, draws)])
-             for r in range(reps)]
+    stats = [statistic([tuple(a[i[r]] for a, i in zip(g, d, strict=True))
+                        for g, d in zip(groups, draws, strict=True)]) for r in range(reps)]
     lo, hi = np.percentile(stats, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
     return float(lo), float(hi)
 
