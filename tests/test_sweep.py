@@ -166,7 +166,7 @@ def test_make_results_reports_each_adaptive_variant_of_a_grid(tmp_path):
     # each against the best fixed n (n=1, mean 1.5): d=0.1 loses every pair, d=1 wins every pair
     assert "| acrobot | adaptive d=0.1 | n=1 | 0.00 |" in text, text
     assert "| acrobot | adaptive d=1 | n=1 | 1.00 |" in text, text
-    assert "Mean over tasks: adaptive d=0.1 0.00, adaptive d=1 1.00" in text
+    assert "Mean over tasks (95% CI): adaptive d=0.1 0.00 [0.00, 0.00], adaptive d=1 1.00 [1.00, 1.00]" in text
 
 
 def test_collect_refuses_paths_as_names(tmp_path, capsys):
