@@ -128,7 +128,7 @@ def suite_section(suite_dir: Path) -> str:
             if p["wall_s"]:
                 together = "for all of them in one program" if len(p["variants"]) > 1 else "in its own program"
                 lines.append(f"\n{names}: wall {p['wall_s']:.0f} s {together}"
-                             + (f", {p['sps']:,.0f} env steps/s over all rows" if p["sps"] else "")
+                             + (f", {p['sps']:,.0f} env steps/s over all rows after compilation" if p["sps"] else "")
                              + (f" ({p['device']})" if p["device"] else ""))
             elif p["device"]:
                 lines.append(f"\n{names}: one program ({p['device']}); no summary.json (the process "
