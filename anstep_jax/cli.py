@@ -249,15 +249,14 @@ def main(argv=None) -> int:
             from anstep_jax import plotting
 
             _check_runs(args.runs)
-            curves = None
+            paired = None
             if args.paired is not None:
                 try:
-                    curves = plotting.merge_curves(args.runs)
-                    paired = plotting.paired_differences(curves, args.paired)
+                    paired = plotting.paired_differences(plotting.merge_curves(args.runs), args.paired)
                 except ValueError as err:
                     raise ConfigError(f"--paired: {err}") from None
             print(plotting.format_table(plotting.final_table(args.runs)))
-            if curves is not None:
+            if paired is not None:
                 print()
                 print(plotting.format_paired(paired, args.paired) if paired
                       else f"no variant shares two or more seeds with {args.paired!r}")

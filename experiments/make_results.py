@@ -50,11 +50,11 @@ def task_curves(task_dir: Path) -> dict:
         raise SystemExit(f"make_results: {task_dir}: {err}") from None
 
 
-def task_table(task_dir: Path) -> tuple[list[dict], dict]:
+def task_table(task_dir: Path, curves: dict | None = None) -> tuple[list[dict], dict]:
     """One row per variant of a task over all its programs. A variant whose seeds were run as
     several programs (more seeds of a cell, run later) has its seeds pooled; a seed of one variant
-    in two programs is an error."""
-    curves = task_curves(task_dir)
+    in two programs is an error. ``curves``: the task's ``task_curves``, if already read."""
+    curves = task_curves(task_dir) if curves is None else curves
     rows, finals = [], {}
     for variant, seeds in curves.items():
         steps, mat = plotting.curve_arrays(seeds)
@@ -114,7 +114,8 @@ def suite_section(suite_dir: Path) -> str:
     tasks = sorted(p for p in suite_dir.iterdir() if p.is_dir() and task_parts(p))
     normalised, pois = {}, []
     for task in tasks:
-        rows, finals = task_table(task)
+        curves = task_curves(task)
+        rows, finals = task_table(task, curves)
         lines += [f"**{task.name}**", "",
                   "| variant | seeds | env steps | final return mean | IQM | 95% CI | AUC (mean over evals) |",
                   "|---|---|---|---|---|---|---|"]
@@ -141,7 +142,7 @@ def suite_section(suite_dir: Path) -> str:
                 lines.append(f"\n**Cut short ({p['status'] or 'killed'})**: {counts}"
                              f"{p['env_steps']:,} of {planned:,} planned env steps per seed; "
                              "the exploration schedule and every other setting are those of the full run.")
-        paired = plotting.paired_differences(task_curves(task), PAIRED_REFERENCE) if PAIRED_REFERENCE in finals else []
+        paired = plotting.paired_differences(curves, PAIRED_REFERENCE) if PAIRED_REFERENCE in finals else []
         if paired:  # seed by seed: each seed's keys are shared by the variants of a program
             lines += ["", f"Paired by seed ({PAIRED_REFERENCE} minus each variant; mean +- SE over the seeds both have):",
                       "", plotting.format_paired(paired, PAIRED_REFERENCE)]
