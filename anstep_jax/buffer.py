@@ -13,6 +13,17 @@ A transition is a dict of arrays.  Required fields: ``reward``, ``terminated``, 
 next episode's first), ``log_mu`` (behaviour log-probability of ``action``, for Retrace and the
 policy-age analysis), and optionally ``env_state`` for ground-truth rollouts.  Each add stamps every
 lane's transition with the learner update counter at insertion (``insert_step``, paper Sec. 5).
+
+Compact replay (``init(..., compact_next_obs=True, time_limit=L)``): ``next_obs`` is then not
+stored per slot, which halves the replay of an agent whose memory is its observations.  A step's
+next observation is the next slot's ``obs`` except at three places: a truncated step (the final
+observation of the episode, kept in a per-lane ring of ``capacity // L + 1`` entries: a lane
+truncates at most once per ``L`` steps, so no entry is overwritten while its slot is live), the
+newest step of each lane (its next observation is not written yet, kept per lane), and a terminal
+step (its next slot holds the next episode's first observation, returned as is: every target
+multiplies a terminal step's bootstrap by a zero discount, so only its finiteness matters).  Reads
+(``gather``, ``gather_window``, ``gather_bootstrap``) of ``"next_obs"`` return the same values as
+the stored layout everywhere but at terminal steps.
 """
 
 from __future__ import annotations
@@ -39,12 +50,27 @@ class BufferState:
       insert_step: ``[num_lanes, capacity_per_lane]`` int32 learner update counter at insertion.
       pos: int32 scalar, the write head (next slot to write, the same for all lanes).
       size: int32 scalar, how many slots per lane hold data (``<= capacity_per_lane``).
+      final_obs: compact replay only (else None): ``[num_lanes, ring, ...]`` final observations of
+        truncated steps, a ring per lane.
+      final_index: compact only, ``[num_lanes, capacity_per_lane]`` int32, the ring entry of each
+        slot's final observation (read only where the slot is truncated).
+      final_count: compact only, ``[num_lanes]`` int32, the ring entry the next truncation writes.
+      head_next_obs: compact only, ``[num_lanes, ...]`` ``next_obs`` of each lane's newest step.
     """
 
     data: dict[str, Array]
     insert_step: Array
     pos: Array
     size: Array
+    final_obs: Array | None = None
+    final_index: Array | None = None
+    final_count: Array | None = None
+    head_next_obs: Array | None = None
+
+    @property
+    def compact(self) -> bool:
+        """True when ``next_obs`` is derived rather than stored (see the module docstring)."""
+        return self.head_next_obs is not None
 
     @property
     def num_lanes(self) -> int:
@@ -109,6 +135,37 @@ def _take(x: Array, lane: Array, slot: Array) -> Array:
     return x.reshape((lanes * capacity,) + x.shape[2:])[flat]
 
 
+def _take_lane(x: Array, lane: Array) -> Array:
+    """``x[lane]`` of per-lane storage ``[num_lanes, ...]``, its index materialised (see _take)."""
+    return x[jax.lax.optimization_barrier(lane)]
+
+
+def _next_obs(state: BufferState, lane: Array, slot: Array) -> Array:
+    """``next_obs`` of ``(lane, slot)`` in a compact buffer (module docstring): the head's stored
+    next observation at each lane's newest slot, the ring's final observation at a truncated slot,
+    the next slot's ``obs`` elsewhere (at a terminal slot, the next episode's first)."""
+    capacity = state.capacity
+    lane, slot = jnp.broadcast_arrays(lane, slot)
+    following = _take(state.data["obs"], lane, jnp.where(slot + 1 >= capacity, 0, slot + 1))
+    truncated = _take(state.data["truncated"], lane, slot).astype(bool)
+    entry = _take(state.final_index, lane, slot)
+    final = _take(state.final_obs, lane, entry)
+    newest = slot == (state.pos - 1) % capacity
+    head = _take_lane(state.head_next_obs, lane)
+    extra = (1,) * (following.ndim - slot.ndim)
+    pick = lambda mask: mask.reshape(mask.shape + extra)  # noqa: E731
+    return jnp.where(pick(newest), head, jnp.where(pick(truncated), final, following))
+
+
+def _read(state: BufferState, name: str, lane: Array, slot: Array) -> Any:
+    """Field ``name`` at ``(lane, slot)`` (broadcast), derived for ``next_obs`` when compact."""
+    if name == "next_obs" and state.compact:
+        return _next_obs(state, lane, slot)
+    if name not in state.data:
+        raise KeyError(f"the buffer has no field {name!r}; it has {sorted(state.data)}")
+    return jax.tree.map(lambda x: _take(x, lane, slot), state.data[name])
+
+
 def _wrap(raw: Array, capacity: int, window: int) -> Array:
     """``raw mod capacity`` for ``raw = start + k`` with ``0 <= start < capacity``, ``k < window``:
     one compare-and-subtract where ``window <= capacity + 1`` (the usual case), else ``%``."""
@@ -117,8 +174,22 @@ def _wrap(raw: Array, capacity: int, window: int) -> Array:
     return raw % capacity
 
 
-def init(example: dict[str, Any], num_lanes: int, capacity_per_lane: int) -> BufferState:
-    """Allocate an empty buffer shaped after one *unbatched* transition ``example``."""
+def ring_entries(capacity_per_lane: int, time_limit: int) -> int:
+    """Final-observation ring entries per lane of a compact buffer: ``capacity // L + 1``.
+
+    A lane truncates at most once every ``L`` steps, so ``F`` truncations span at least
+    ``F * L > capacity`` steps: by the time the ring reuses an entry, the slot it belonged to has
+    been overwritten."""
+    return capacity_per_lane // time_limit + 1
+
+
+def init(example: dict[str, Any], num_lanes: int, capacity_per_lane: int,
+         compact_next_obs: bool = False, time_limit: int | None = None) -> BufferState:
+    """Allocate an empty buffer shaped after one *unbatched* transition ``example``.
+
+    ``compact_next_obs=True`` keeps no per-slot ``next_obs`` (module docstring); it needs
+    ``time_limit``, the fewest steps between two truncations of one lane (the env's time limit):
+    every truncation the buffer is given must be a time-limit one."""
     missing = [f for f in REQUIRED_FIELDS if f not in example]
     if missing:
         raise ValueError(f"buffer transition lacks required fields {missing}")
@@ -128,15 +199,34 @@ def init(example: dict[str, Any], num_lanes: int, capacity_per_lane: int) -> Buf
             f"{capacity_per_lane}"
         )
 
-    def zeros(x):
+    def zeros(x, *lead):
         x = jnp.asarray(x)
-        return jnp.zeros((num_lanes, capacity_per_lane) + x.shape, x.dtype)
+        return jnp.zeros(lead + x.shape, x.dtype)
 
+    stored = dict(example)
+    compact = {}
+    if compact_next_obs:
+        if time_limit is None or int(time_limit) < 1:
+            raise ValueError(f"compact_next_obs needs time_limit >= 1 (the env's time limit in "
+                             f"steps), got {time_limit}")
+        if "obs" not in example or "next_obs" not in example:
+            raise ValueError("compact_next_obs needs transitions with both obs and next_obs")
+        obs, next_obs = jnp.asarray(example["obs"]), jnp.asarray(stored.pop("next_obs"))
+        if (obs.shape, obs.dtype) != (next_obs.shape, next_obs.dtype):
+            raise ValueError(f"compact_next_obs needs obs and next_obs alike, got "
+                             f"{obs.shape} {obs.dtype} and {next_obs.shape} {next_obs.dtype}")
+        compact = dict(
+            final_obs=zeros(obs, num_lanes, ring_entries(capacity_per_lane, int(time_limit))),
+            final_index=jnp.zeros((num_lanes, capacity_per_lane), jnp.int32),
+            final_count=jnp.zeros((num_lanes,), jnp.int32),
+            head_next_obs=zeros(obs, num_lanes),
+        )
     return BufferState(
-        data=jax.tree.map(zeros, example),
+        data=jax.tree.map(lambda x: zeros(x, num_lanes, capacity_per_lane), stored),
         insert_step=jnp.zeros((num_lanes, capacity_per_lane), jnp.int32),
         pos=jnp.zeros((), jnp.int32),
         size=jnp.zeros((), jnp.int32),
+        **compact,
     )
 
 
@@ -148,7 +238,16 @@ def add(state: BufferState, transition: dict[str, Any], update_count: Array,
     ``advance`` (a bool, may be traced): ``False`` makes the add a no-op without a conditional:
     the slot at the write head is rewritten with what it holds, and the head and size stay. The
     storage is still updated in place; the price is reading one step of every lane.
+
+    A compact buffer takes the same transitions (with ``next_obs``): it keeps ``next_obs`` as the
+    lane's head next observation and, at a truncated step, in the lane's final-observation ring.
     """
+    if state.compact:
+        if "next_obs" not in transition:
+            raise ValueError("a compact buffer's add needs the transition's next_obs")
+        transition = dict(transition)
+        next_obs = transition.pop("next_obs")
+        state = _add_next_obs(state, next_obs, transition["truncated"], advance)
     chex.assert_trees_all_equal_structs(transition, state.data)
 
     always = advance is True  # the common case: no select in the graph
@@ -176,6 +275,30 @@ def add(state: BufferState, transition: dict[str, Any], update_count: Array,
         insert_step=insert_step,
         pos=(state.pos + step) % capacity,
         size=jnp.minimum(state.size + step, capacity),
+    )
+
+
+def _add_next_obs(state: BufferState, next_obs: Array, truncated: Array,
+                  advance: Array | bool) -> BufferState:
+    """The compact buffer's part of :func:`add` (before the head moves): the head next
+    observations, and at truncated lanes a ring entry whose index the write-head slot records."""
+    next_obs = jnp.asarray(next_obs, state.head_next_obs.dtype)
+    chex.assert_shape(next_obs, state.head_next_obs.shape)
+    lanes = jnp.arange(state.num_lanes)
+    count = state.final_count
+    write = jnp.asarray(truncated).astype(bool) & jnp.asarray(advance, bool)
+    extra = (1,) * (next_obs.ndim - 1)
+    old = state.final_obs[lanes, count]
+    final_obs = state.final_obs.at[lanes, count].set(
+        jnp.where(write.reshape(write.shape + extra), next_obs, old))
+    keep_index = jax.lax.dynamic_index_in_dim(state.final_index, state.pos, axis=1, keepdims=False)
+    index = jnp.where(jnp.asarray(advance, bool), count, keep_index)
+    ring = state.final_obs.shape[1]
+    return state.replace(
+        final_obs=final_obs,
+        final_index=jax.lax.dynamic_update_index_in_dim(state.final_index, index, state.pos, axis=1),
+        final_count=jnp.where(write, jnp.where(count + 1 >= ring, 0, count + 1), count),
+        head_next_obs=jnp.where(jnp.asarray(advance, bool), next_obs, state.head_next_obs),
     )
 
 
@@ -280,7 +403,7 @@ def gather(state: BufferState, win: Window, name: str, k: Array | int = 0) -> An
     # Slot k of a window is (start + k) mod capacity: computed rather than read back from
     # win.slot, so that the [B, T] slot array need not be materialised for this gather.
     slot = (win.start + k) % state.capacity
-    return jax.tree.map(lambda x: _take(x, win.lane, slot), state.data[name])
+    return _read(state, name, win.lane, slot)
 
 
 def gather_bootstrap(state: BufferState, win: Window, name: str = "next_obs") -> Any:
@@ -290,7 +413,7 @@ def gather_bootstrap(state: BufferState, win: Window, name: str = "next_obs") ->
 
 def gather_window(state: BufferState, win: Window, name: str) -> Any:
     """Field ``name`` over the whole window, ``[B, T, ...]`` (Retrace needs obs and actions)."""
-    return jax.tree.map(lambda x: _take(x, win.lane[:, None], win.slot), state.data[name])
+    return _read(state, name, win.lane[:, None], win.slot)
 
 
 def nstep_target(state: BufferState, win: Window, gamma: float | Array, bootstrap: Array) -> Array:

@@ -221,8 +221,10 @@ def test_n_distribution_matches_reference(cfg, window, n_max, decay, extra_age):
     now = int(make_stream(seed, num_lanes, num_adds, p_term, p_trunc)[1][-1]) + extra_age
     key = jax.random.PRNGKey(seed % 2**31)
     variant = TargetParams(n_max=jnp.int32(n_max), decay=jnp.float32(decay))
-    got = n_distribution(state, key, window, now, variant, num_samples=256)
-    win = buffer.sample(state, key, 256, window, now, n_max=n_max, decay=decay)
+    # 257 samples: the 'nearest' percentile index q * 256 / 100 (25.6, 128, 230.4) is never a tie,
+    # which jnp and numpy break differently (with 256 every one was: 25.5, 127.5, 229.5).
+    got = n_distribution(state, key, window, now, variant, num_samples=257)
+    win = buffer.sample(state, key, 257, window, now, n_max=n_max, decay=decay)
     cells = reference_cells(rb, window, now, n_max, decay)
     c = (np.asarray(win.lane), np.asarray(win.start))
     tie = cells["n_near_half"][c]  # float32 and Python may round a k + 0.5 differently
@@ -525,3 +527,137 @@ def test_misuse_raises():
     }
     with pytest.raises((AssertionError, ValueError)):
         buffer.add(state, missing, 0)
+
+
+# --------------------------------------------------------------------------------------------
+# Compact replay: next_obs derived from the next slot, a final-observation ring and the head.
+# --------------------------------------------------------------------------------------------
+
+
+def time_limit_stream(seed, num_lanes, num_adds, time_limit, p_term):
+    """Transitions of env lanes with a time limit: obs (step, lane, episode), next_obs the next
+    step's obs within an episode and a distinct final observation where an episode ends (at a
+    termination, or a truncation after exactly ``time_limit`` steps, the densest truncations a
+    time limit allows)."""
+    rng = np.random.default_rng(seed)
+    t_in_episode = np.zeros(num_lanes, int)
+    episode = np.zeros(num_lanes, int)
+    obs = np.stack([np.zeros(num_lanes), np.arange(num_lanes), episode], -1).astype(np.float32)
+    steps, counters = [], np.cumsum(rng.choice([0, 1, 3], size=num_adds)).astype(np.int64)
+    for i in range(num_adds):
+        t_in_episode += 1
+        terminated = rng.random(num_lanes) < p_term
+        truncated = (t_in_episode >= time_limit) & ~terminated
+        ended = terminated | truncated
+        following = np.stack([np.full(num_lanes, i + 1), np.arange(num_lanes), episode], -1)
+        final = following + np.array([0.5, 0.0, 0.0])  # the episode's own last observation
+        next_obs = np.where(ended[:, None], final, following).astype(np.float32)
+        steps.append({
+            "reward": (10.0 * i + np.arange(num_lanes)).astype(np.float32),
+            "terminated": terminated, "truncated": truncated,
+            "obs": obs, "next_obs": next_obs,
+            "action": (100 * i + np.arange(num_lanes)).astype(np.int32),
+            "log_mu": rng.normal(size=num_lanes).astype(np.float32),
+        })
+        episode = episode + ended
+        t_in_episode = np.where(ended, 0, t_in_episode)
+        obs = np.where(ended[:, None], np.stack(
+            [np.full(num_lanes, i + 1), np.arange(num_lanes), episode], -1), following
+        ).astype(np.float32)
+    return steps, counters
+
+
+def compact_example():
+    ex = example()
+    return dict(ex, obs=jnp.zeros((3,), jnp.float32), next_obs=jnp.zeros((3,), jnp.float32))
+
+
+@SETTINGS
+@given(
+    num_lanes=st.integers(1, 3),
+    capacity=st.integers(1, 12),
+    time_limit=st.integers(1, 5),
+    num_adds=st.integers(1, 40),
+    p_term=st.sampled_from([0.0, 0.1, 0.4]),
+    window=st.integers(1, 6),
+    seed=st.integers(0, 2**16),
+)
+def test_compact_next_obs_matches_stored(num_lanes, capacity, time_limit, num_adds, p_term,
+                                         window, seed):
+    """A compact buffer's next_obs equals the stored layout's at every valid non-terminal window
+    step (gather at each k, gather_window, gather_bootstrap), through wrap-around and at the
+    write head, with truncations as dense as the time limit allows; at terminal steps it is
+    finite. Every other field and the window itself are identical."""
+    steps, counters = time_limit_stream(seed, num_lanes, num_adds, time_limit, p_term)
+    stored = buffer.init(compact_example(), num_lanes, capacity)
+    compact = buffer.init(compact_example(), num_lanes, capacity, compact_next_obs=True,
+                          time_limit=time_limit)
+    assert "next_obs" not in compact.data
+    for tr, count in zip(steps, counters, strict=True):
+        stored = add_jit(stored, tr, int(count))
+        compact = add_jit(compact, tr, int(count))
+    now = int(counters[-1]) + 2
+    key = jax.random.PRNGKey(seed)
+    win_s = sample_jit(stored, key, 256, window, now, n_max=window, decay=5.0)
+    win_c = sample_jit(compact, key, 256, window, now, n_max=window, decay=5.0)
+    jax.tree.map(np.testing.assert_array_equal, win_s, win_c)
+    valid = np.asarray(win_s.valid)
+    terminal = np.asarray(win_s.terminated) > 0
+    check = valid & ~terminal
+    full_s = np.asarray(buffer.gather_window(stored, win_s, "next_obs"))
+    full_c = np.asarray(buffer.gather_window(compact, win_c, "next_obs"))
+    np.testing.assert_array_equal(full_c[check], full_s[check])
+    assert np.all(np.isfinite(full_c[valid]))
+    for k in range(window):
+        at_k = np.asarray(buffer.gather(compact, win_c, "next_obs", k))
+        np.testing.assert_array_equal(at_k[check[:, k]], full_s[check[:, k], k])
+    boot_s = np.asarray(buffer.gather_bootstrap(stored, win_s))
+    boot_c = np.asarray(buffer.gather_bootstrap(compact, win_c))
+    n = np.asarray(win_s.n)
+    last_terminal = terminal[np.arange(len(n)), n - 1]
+    np.testing.assert_array_equal(boot_c[~last_terminal], boot_s[~last_terminal])
+    for name in ("obs", "action", "reward", "log_mu"):
+        np.testing.assert_array_equal(np.asarray(buffer.gather_window(compact, win_c, name)),
+                                      np.asarray(buffer.gather_window(stored, win_s, name)))
+
+
+def test_compact_buffer_halves_observation_storage_and_is_in_place():
+    """The compact layout drops the [lanes, capacity, obs] next_obs array for a ring of
+    capacity // L + 1 entries per lane; its add still copies nothing of capacity size under
+    donation, and a traced advance=False leaves every field as it was."""
+    capacity = 4099
+    ex = compact_example()
+    stored = buffer.init(ex, 2, capacity)
+    compact = buffer.init(ex, 2, capacity, compact_next_obs=True, time_limit=1000)
+    assert compact.final_obs.shape == (2, buffer.ring_entries(capacity, 1000), 3) == (2, 5, 3)
+    nbytes = lambda s: sum(x.nbytes for x in jax.tree.leaves(s))  # noqa: E731
+    saved = nbytes(stored) - nbytes(compact)
+    # next_obs [2, 4099, 3] float32 out; a ring [2, 5, 3], the head [2, 3] and one int32 per slot in.
+    assert saved == 4 * (2 * capacity * 3 - 2 * 5 * 3 - 2 * 3 - 2 * capacity - 2)
+    tr = jax.tree.map(lambda x: jnp.ones((2,) + x.shape, x.dtype), ex)
+    hlo = jax.jit(buffer.add, donate_argnums=0).lower(compact, tr, 0).compile().as_text()
+    assert "input_output_alias" in hlo
+    big_copies = [line for line in hlo.splitlines()
+                  if re.search(rf"\[[^\]]*{capacity}[^\]]*\][^=]* copy\(", line)]
+    assert not big_copies, big_copies
+    tr = dict(tr, truncated=jnp.ones((2,), bool))
+    after = buffer.add(compact, tr, 3)
+    same = jax.jit(buffer.add)(after, jax.tree.map(lambda x: x * 0, tr), 9, jnp.bool_(False))
+    for a, b in zip(jax.tree.leaves(same), jax.tree.leaves(after), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.asarray(after.final_count).tolist() == [1, 1]
+
+
+def test_compact_buffer_misuse_raises():
+    with pytest.raises(ValueError, match="time_limit"):
+        buffer.init(compact_example(), 1, 4, compact_next_obs=True)
+    with pytest.raises(ValueError, match="obs and next_obs"):
+        buffer.init({k: v for k, v in compact_example().items() if k != "next_obs"}, 1, 4,
+                    compact_next_obs=True, time_limit=3)
+    bad = dict(compact_example(), next_obs=jnp.zeros((2,), jnp.float32))
+    with pytest.raises(ValueError, match="alike"):
+        buffer.init(bad, 1, 4, compact_next_obs=True, time_limit=3)
+    state = buffer.init(compact_example(), 1, 4, compact_next_obs=True, time_limit=3)
+    tr = {k: v[None] for k, v in compact_example().items() if k != "next_obs"}
+    with pytest.raises(ValueError, match="next_obs"):
+        buffer.add(state, tr, 0)
