@@ -167,3 +167,20 @@ def test_auto_learn_gate_is_cond_on_cpu_and_select_on_accelerators():
     assert dqn.resolve_learn_gate("auto", "tpu") == "select"
     assert dqn.resolve_learn_gate("select", "cpu") == "select"
     assert dqn.resolve_learn_gate("cond", "gpu") == "cond"
+
+
+def test_compact_replay_trains_identically():
+    """``compact_replay`` on CartPole (frequent terminations: their bootstrap reads the next
+    episode's first observation, multiplied by a zero discount) and Retrace's window reads: the
+    same parameters and metrics as the stored layout, bit for bit, through a wrapped buffer."""
+    for target in ("adaptive", "retrace"):
+        results = []
+        for compact in (False, True):
+            config = dqn.DQNConfig(steps=400, eval_every=200, num_envs=2, buffer_size=64,
+                                   batch_size=8, learning_starts=20, eval_episodes=1, n_max=4,
+                                   trace_length=4, target=target, compact_replay=compact)
+            tr = dqn.make_trainer(config)
+            state, m = jax.jit(tr.train)(jax.random.PRNGKey(5), tr.variant)
+            results.append(jax.tree.leaves((state.params, m)))
+        for x, y in zip(*results, strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

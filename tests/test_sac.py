@@ -449,3 +449,22 @@ def test_overlapped_chunk_copies_no_replay_storage_and_keeps_the_annotation():
     seeds = jax.vmap(lambda k: tr.init(k, tr.variant))(jax.random.split(jax.random.PRNGKey(0), 2))
     lowered = jax.jit(jax.vmap(tr.run_chunk, in_axes=(0, None, None))).lower(seeds, tr.variant, 0)
     assert '_xla_stream_annotation = "1"' in lowered.as_text()
+
+
+# ------------------------------------------------------------------------------- compact replay
+@pytest.mark.parametrize("target", ["adaptive", "retrace"])
+def test_compact_replay_trains_identically(target):
+    """``compact_replay`` (no per-step next_obs in replay) trains exactly as the stored layout:
+    800 steps on 2 Pendulum lanes cross two 200-step time limits per lane (truncations that
+    bootstrap from the ring's final observations) and wrap a 256-slot lane buffer."""
+    kw = dict(target=target, steps=800, eval_every=400, buffer_size=512, learning_starts=100)
+    results = []
+    for compact in (False, True):
+        tr = sac.make_trainer(tiny_config(compact_replay=compact, **kw))
+        state, m = jax.jit(tr.train)(jax.random.PRNGKey(3), tr.variant)
+        assert state.buffer.compact == compact
+        results.append((state.params, m))
+    (p_stored, m_stored), (p_compact, m_compact) = results
+    for x, y in zip(jax.tree.leaves((p_stored, m_stored)), jax.tree.leaves((p_compact, m_compact)),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -76,6 +76,10 @@ class DQNConfig(RunConfig):
                          "the same values either way", choices=LEARN_GATES)
     eval_every: int = _f(25_000, "environment steps between greedy evaluations")
     steps: int = _f(500_000, "environment steps per seed")
+    compact_replay: bool = _f(False, "keep no per-step next_obs in replay: derive it from the next "
+                            "step's obs, a per-lane ring of final observations at time-limit "
+                            "truncations and each lane's newest next observation (halves the "
+                            "observations replay holds; the same targets: anstep_jax.buffer)")
 
     def validate(self) -> None:
         super().validate()
@@ -190,7 +194,8 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
             params=params,
             target_params=params,
             opt_state=tx.init(params),
-            buffer=buffer_lib.init(example, num_envs, per_lane),
+            buffer=buffer_lib.init(example, num_envs, per_lane, config.compact_replay,
+                                   env.max_episode_steps),
             env_state=env_state,
             obs=obs,
             key=key,

@@ -128,6 +128,10 @@ class SACConfig(RunConfig):
                             "XLA_FLAGS=--xla_gpu_experimental_stream_annotation=true). The "
                             "annotation aborted XLA's GPU compiler on jax 0.11.2 (H100, "
                             "2026-12-14: hlo_computation.cc:185 param_no check), so it is opt-in")
+    compact_replay: bool = _f(False, "keep no per-step next_obs in replay: derive it from the next "
+                            "step's obs, a per-lane ring of final observations at time-limit "
+                            "truncations and each lane's newest next observation (halves the "
+                            "observations replay holds; the same targets: anstep_jax.buffer)")
     store_env_state: bool = _f(False, "also store the gymnax env state before each step and the "
                                "true state after it (before any auto-reset) in replay, for "
                                "anstep_jax.analysis (gymnax envs only; training is unchanged)")
@@ -502,7 +506,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             critic_opt=critic_tx.init(params.critic),
             alpha_opt=alpha_tx.init(params.log_alpha),
             obs_norm=ObsNorm.create(env.obs_shape),
-            buffer=buffer_lib.init(example, num_envs, per_lane),
+            buffer=buffer_lib.init(example, num_envs, per_lane, config.compact_replay,
+                                   env.max_episode_steps),
             env_state=env_state,
             obs=obs,
             key=key,
