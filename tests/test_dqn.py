@@ -184,3 +184,41 @@ def test_compact_replay_trains_identically():
             results.append(jax.tree.leaves((state.params, m)))
         for x, y in zip(*results, strict=True):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_compact_replay_checkpoint_resumes_bit_exact(tmp_path):
+    """A compact buffer's extra state (the final-observation ring, its indices and counters, the
+    head's next observations) survives an orbax checkpoint: a run resumed from its checkpoint 1
+    of 3 ends with the uninterrupted run's metrics and state."""
+    import csv
+    import json
+    import shutil
+
+    def go(out, resume=False):
+        config = dqn.DQNConfig(steps=600, eval_every=200, num_envs=2, buffer_size=64,
+                               batch_size=8, learning_starts=20, eval_episodes=1, n_max=4,
+                               compact_replay=True, checkpoint_every=1, keep=5, out=str(out),
+                               progress=False, resume=resume)
+        return run_lib.run("dqn", config, dqn.make_trainer, log=lambda line: None)
+
+    go(tmp_path / "ref")
+    shutil.copytree(tmp_path / "ref", tmp_path / "cut")
+    for step in (2, 3):
+        shutil.rmtree(tmp_path / "cut" / "checkpoints" / str(step))
+    summary = json.loads((tmp_path / "cut" / "summary.json").read_text())
+    (tmp_path / "cut" / "summary.json").write_text(json.dumps(dict(summary, status="interrupted")))
+    go(tmp_path / "cut", resume=True)
+    ref_state, ref_step = run_lib.restore_checkpoint(tmp_path / "ref")
+    cut_state, cut_step = run_lib.restore_checkpoint(tmp_path / "cut")
+    assert ref_step == cut_step == 3
+    assert ref_state["buffer"]["final_obs"] is not None
+    for x, y in zip(jax.tree.leaves(ref_state), jax.tree.leaves(cut_state), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    def rows(run):
+        with open(run / "metrics.csv") as f:
+            return [{k: v for k, v in r.items() if k not in ("sps", "wall_s")}
+                    for r in csv.DictReader(f)]
+
+    assert json.loads((tmp_path / "cut" / "summary.json").read_text())["status"] == "complete"
+    assert rows(tmp_path / "ref") == rows(tmp_path / "cut")
+    assert len(rows(tmp_path / "ref")) == 3
