@@ -1,7 +1,8 @@
 """Throughput of the MinAtar comparison program (one game: seeds x {adaptive, n=3, n=1} in one
 vmapped program, as ``experiments/sweep.py`` runs it), under settings of one config field side by
 side in one process: by default the Q network's conv, ``conv_impl=xla`` (``lax.conv``) against
-``conv_impl=matmul`` (patches x kernel).
+``conv_impl=matmul`` (patches x kernel).  Any sweep config works (``--config``, SAC's too: then
+``--full-steps`` is its run length and "game" reads "run").
 
 Each setting is compiled, run for one untimed chunk, then timed chunks alternate between the
 settings (a chunk is ``--chunk-steps`` env steps per row plus its greedy evaluation, exactly what
@@ -15,6 +16,10 @@ the real run pays between evaluations).  Reported: env steps/s over all rows, an
     python benchmarks/bench_minatar.py --field index_barrier --values on,off --out DIR
     python benchmarks/bench_minatar.py --config experiments/configs/minatar_seaquest.yaml \
         --field seaquest_gather --values off,on --out DIR
+    python benchmarks/bench_minatar.py --field compact_replay --values false,true --out DIR
+    python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml \
+        --field compact_replay --values false,true --chunk-steps 128000 --chunks 1 \
+        --full-steps 1024000 --out DIR
 
 ``index_barrier`` is not a config field: ``off`` builds the program with ``buffer._take`` as it
 was before session 10 (no ``optimization_barrier`` on the read index), the baseline of that fix.
