@@ -452,12 +452,15 @@ def test_overlapped_chunk_copies_no_replay_storage_and_keeps_the_annotation():
 
 
 # ------------------------------------------------------------------------------- compact replay
-@pytest.mark.parametrize("target", ["adaptive", "retrace"])
-def test_compact_replay_trains_identically(target):
+@pytest.mark.parametrize("target, overlap", [("adaptive", False), ("retrace", False),
+                                             ("adaptive", True)])
+def test_compact_replay_trains_identically(target, overlap):
     """``compact_replay`` (no per-step next_obs in replay) trains exactly as the stored layout:
     800 steps on 2 Pendulum lanes cross two 200-step time limits per lane (truncations that
-    bootstrap from the ring's final observations) and wrap a 256-slot lane buffer."""
-    kw = dict(target=target, steps=800, eval_every=400, buffer_size=512, learning_starts=100)
+    bootstrap from the ring's final observations) and wrap a 256-slot lane buffer; also with
+    ``overlap_updates``, whose adds are delayed a step and skipped (advance=False) at the first."""
+    kw = dict(target=target, steps=800, eval_every=400, buffer_size=512, learning_starts=100,
+              overlap_updates=overlap)
     results = []
     for compact in (False, True):
         tr = sac.make_trainer(tiny_config(compact_replay=compact, **kw))
