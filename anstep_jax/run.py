@@ -500,6 +500,12 @@ def _check_resume(out: Path, config, resolved) -> dict:
     except (OSError, ValueError, KeyError) as e:
         raise ConfigError(f"--resume: {out}/config.json is unreadable ({e})") from None
     new_cfg = _clean_for_json(resolved["config"])
+    # A field the run's config.json lacks (added to the code after the run started) counts as
+    # its default, so such a run still resumes unless the new value differs from that default.
+    defaults = _clean_for_json({f.name: f.default for f in dataclasses.fields(config)
+                                if f.default is not dataclasses.MISSING}) \
+        if dataclasses.is_dataclass(config) else {}
+    old_cfg = {**{k: v for k, v in defaults.items() if k in new_cfg}, **old_cfg}
     diff = sorted(k for k in set(old_cfg) | set(new_cfg)
                   if k not in RESUME_MAY_CHANGE and old_cfg.get(k) != new_cfg.get(k))
     if old.get("agent") != resolved["agent"]:

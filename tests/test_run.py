@@ -630,3 +630,21 @@ def test_progress_n_summary():
     assert run_lib._n_summary(rows, ["a"] * 4) == "n_eff 2.29"  # one variant: the plain mean
     seven = dict(updates=np.ones(7), mean_n_effective=np.arange(1.0, 8.0))
     assert run_lib._n_summary(seven, [f"v{i}" for i in range(7)]) == "n_eff 4.00"  # too many to list
+
+
+def test_resume_of_a_run_older_than_a_config_field(tmp_path):
+    """A run whose config.json lacks a field (one added to the code after the run started)
+    resumes when the field is at its default, and is refused when it is not."""
+    out = tmp_path / "run"
+    fake_run(out, checkpoint_every=1, keep=10)
+    for s in (5, 6):
+        shutil.rmtree(out / "checkpoints" / str(s), ignore_errors=True)
+    saved = json.loads((out / "config.json").read_text())
+    del saved["config"]["lr"]  # as if lr had not existed when the run began
+    (out / "config.json").write_text(json.dumps(saved))
+    (out / "summary.json").write_text(json.dumps(dict(
+        json.loads((out / "summary.json").read_text()), status="interrupted")))
+    with pytest.raises(ConfigError, match=r"lr \(None -> 0.2\)|lr \(0.1 -> 0.2\)"):
+        fake_run(out, resume=True, checkpoint_every=1, keep=10, lr=0.2)
+    res = fake_run(out, resume=True, checkpoint_every=1, keep=10)
+    assert res["status"] == "complete" and res["resumes"][-1]["from_checkpoint"] == 4
