@@ -17,13 +17,13 @@ lane's transition with the learner update counter at insertion (``insert_step``,
 Compact replay (``init(..., compact_next_obs=True, time_limit=L)``): ``next_obs`` is then not
 stored per slot, which halves the replay of an agent whose memory is its observations.  A step's
 next observation is the next slot's ``obs`` except at three places: a truncated step (the final
-observation of the episode, kept in a per-lane ring of ``capacity // L + 1`` entries: a lane
+observation of the episode, kept in a per-lane ring of ``ceil(capacity / L)`` entries: a lane
 truncates at most once per ``L`` steps, so no entry is overwritten while its slot is live), the
 newest step of each lane (its next observation is not written yet, kept per lane), and a terminal
 step (its next slot holds the next episode's first observation, returned as is: every target
 multiplies a terminal step's bootstrap by a zero discount, so only its finiteness matters).  Reads
 (``gather``, ``gather_window``, ``gather_bootstrap``) of ``"next_obs"`` return the same values as
-the stored layout everywhere but at terminal steps.
+the stored layout at every written non-terminal step.
 """
 
 from __future__ import annotations
@@ -55,6 +55,8 @@ class BufferState:
       final_index: compact only, ``[num_lanes, capacity_per_lane]`` int32, the ring entry of each
         slot's final observation (read only where the slot is truncated).
       final_count: compact only, ``[num_lanes]`` int32, the ring entry the next truncation writes.
+      final_slot: compact only, ``[num_lanes, ring]`` int32, the slot whose truncation wrote each
+        entry (-1: none yet); a read whose entry another slot has since taken is NaN.
       head_next_obs: compact only, ``[num_lanes, ...]`` ``next_obs`` of each lane's newest step.
     """
 
@@ -65,6 +67,7 @@ class BufferState:
     final_obs: Array | None = None
     final_index: Array | None = None
     final_count: Array | None = None
+    final_slot: Array | None = None
     head_next_obs: Array | None = None
 
     @property
@@ -150,6 +153,13 @@ def _next_obs(state: BufferState, lane: Array, slot: Array) -> Array:
     truncated = _take(state.data["truncated"], lane, slot).astype(bool)
     entry = _take(state.final_index, lane, slot)
     final = _take(state.final_obs, lane, entry)
+    if jnp.issubdtype(final.dtype, jnp.floating):
+        # The ring is sized so that no entry is reused while its slot is live; should a
+        # truncation ever come sooner than time_limit steps after the last, the reused entry reads
+        # NaN (and stops a trainer as a non-finite loss) rather than another episode's final obs.
+        stale = _take(state.final_slot, lane, entry) != slot
+        final = jnp.where(stale.reshape(stale.shape + (1,) * (final.ndim - stale.ndim)),
+                          jnp.nan, final)
     newest = slot == (state.pos - 1) % capacity
     head = _take_lane(state.head_next_obs, lane)
     extra = (1,) * (following.ndim - slot.ndim)
@@ -175,12 +185,12 @@ def _wrap(raw: Array, capacity: int, window: int) -> Array:
 
 
 def ring_entries(capacity_per_lane: int, time_limit: int) -> int:
-    """Final-observation ring entries per lane of a compact buffer: ``capacity // L + 1``.
+    """Final-observation ring entries per lane of a compact buffer: ``ceil(capacity / L)``.
 
-    A lane truncates at most once every ``L`` steps, so ``F`` truncations span at least
-    ``F * L > capacity`` steps: by the time the ring reuses an entry, the slot it belonged to has
-    been overwritten."""
-    return capacity_per_lane // time_limit + 1
+    A lane truncates at most once every ``L`` steps, so the ring reuses an entry ``F`` truncations,
+    at least ``F * L >= capacity`` steps, after writing it: by then (at the latest in the same add)
+    the slot it belonged to has been overwritten."""
+    return max(1, -(-capacity_per_lane // time_limit))
 
 
 def init(example: dict[str, Any], num_lanes: int, capacity_per_lane: int,
@@ -219,6 +229,8 @@ def init(example: dict[str, Any], num_lanes: int, capacity_per_lane: int,
             final_obs=zeros(obs, num_lanes, ring_entries(capacity_per_lane, int(time_limit))),
             final_index=jnp.zeros((num_lanes, capacity_per_lane), jnp.int32),
             final_count=jnp.zeros((num_lanes,), jnp.int32),
+            final_slot=jnp.full((num_lanes, ring_entries(capacity_per_lane, int(time_limit))), -1,
+                                jnp.int32),
             head_next_obs=zeros(obs, num_lanes),
         )
     return BufferState(
@@ -294,8 +306,11 @@ def _add_next_obs(state: BufferState, next_obs: Array, truncated: Array,
     keep_index = jax.lax.dynamic_index_in_dim(state.final_index, state.pos, axis=1, keepdims=False)
     index = jnp.where(jnp.asarray(advance, bool), count, keep_index)
     ring = state.final_obs.shape[1]
+    owner = state.final_slot[lanes, count]
+    final_slot = state.final_slot.at[lanes, count].set(jnp.where(write, state.pos, owner))
     return state.replace(
         final_obs=final_obs,
+        final_slot=final_slot,
         final_index=jax.lax.dynamic_update_index_in_dim(state.final_index, index, state.pos, axis=1),
         final_count=jnp.where(write, jnp.where(count + 1 >= ring, 0, count + 1), count),
         head_next_obs=jnp.where(jnp.asarray(advance, bool), next_obs, state.head_next_obs),

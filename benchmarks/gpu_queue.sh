@@ -23,7 +23,7 @@
 #                         lockstep chunk is 50 iterations; the cost per iteration is unchanged;
 #                         session 10's try at 100 iterations ran past 165 s)
 #   compact_minatar ~120 s the 24-row Breakout program with --compact-replay off and on (no
-#                         per-step next_obs in replay; bit-identical training, tests/test_dqn.py)
+#                         per-step next_obs in replay; bit-identical training in the CPU tests, tests/test_dqn.py)
 #   compact_sac   ~300 s  the same A/B for the 16-row halfcheetah program (sac_halfcheetah_8seeds.yaml:
 #                         8 seeds x {adaptive, n = 1}), one timed 128k-step chunk per setting
 # (Session 9 ran dqn_cartpole, base and dqn_breakout; overlap aborted in XLA's compiler with the

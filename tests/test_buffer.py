@@ -623,17 +623,19 @@ def test_compact_next_obs_matches_stored(num_lanes, capacity, time_limit, num_ad
 
 def test_compact_buffer_halves_observation_storage_and_is_in_place():
     """The compact layout drops the [lanes, capacity, obs] next_obs array for a ring of
-    capacity // L + 1 entries per lane; its add still copies nothing of capacity size under
+    ceil(capacity / L) entries per lane; its add still copies nothing of capacity size under
     donation, and a traced advance=False leaves every field as it was."""
     capacity = 4099
     ex = compact_example()
     stored = buffer.init(ex, 2, capacity)
     compact = buffer.init(ex, 2, capacity, compact_next_obs=True, time_limit=1000)
     assert compact.final_obs.shape == (2, buffer.ring_entries(capacity, 1000), 3) == (2, 5, 3)
+    assert compact.final_slot.shape == (2, 5)
     nbytes = lambda s: sum(x.nbytes for x in jax.tree.leaves(s))  # noqa: E731
     saved = nbytes(stored) - nbytes(compact)
-    # next_obs [2, 4099, 3] float32 out; a ring [2, 5, 3], the head [2, 3] and one int32 per slot in.
-    assert saved == 4 * (2 * capacity * 3 - 2 * 5 * 3 - 2 * 3 - 2 * capacity - 2)
+    # next_obs [2, 4099, 3] float32 out; a ring [2, 5, 3] with its owner slots [2, 5], the head
+    # [2, 3], the counters [2] and one int32 per slot in.
+    assert saved == 4 * (2 * capacity * 3 - 2 * 5 * 3 - 2 * 5 - 2 * 3 - 2 - 2 * capacity)
     tr = jax.tree.map(lambda x: jnp.ones((2,) + x.shape, x.dtype), ex)
     hlo = jax.jit(buffer.add, donate_argnums=0).lower(compact, tr, 0).compile().as_text()
     assert "input_output_alias" in hlo
@@ -661,3 +663,70 @@ def test_compact_buffer_misuse_raises():
     tr = {k: v[None] for k, v in compact_example().items() if k != "next_obs"}
     with pytest.raises(ValueError, match="next_obs"):
         buffer.add(state, tr, 0)
+
+
+def _live_next_obs(stored, compact):
+    """Every written (lane, slot) of both layouts: (stored next_obs, compact read, terminal)."""
+    lanes, capacity = stored.num_lanes, stored.capacity
+    size = int(stored.size)
+    lane, slot = np.meshgrid(np.arange(lanes), np.arange(size), indexing="ij")
+    lane, slot = jnp.asarray(lane.ravel()), jnp.asarray(slot.ravel())
+    got = np.asarray(buffer._read(compact, "next_obs", lane, slot))
+    want = np.asarray(stored.data["next_obs"][lane, slot])
+    terminal = np.asarray(stored.data["terminated"][lane, slot]).astype(bool)
+    assert capacity >= size
+    return want, got, terminal
+
+
+@SETTINGS
+@given(
+    num_lanes=st.integers(1, 2),
+    capacity=st.integers(1, 11),
+    time_limit=st.integers(1, 6),
+    num_adds=st.integers(1, 36),
+    p_term=st.sampled_from([0.0, 0.0, 0.15, 0.5]),
+    p_noop=st.sampled_from([0.0, 0.3]),
+    seed=st.integers(0, 2**16),
+)
+def test_compact_next_obs_of_every_live_slot_after_every_add(num_lanes, capacity, time_limit,
+                                                             num_adds, p_term, p_noop, seed):
+    """After every add -- among them traced advance=False no-ops carrying a truncation and
+    garbage -- every written slot's derived next_obs equals the stored one (terminal slots:
+    finite), with truncations as dense as the time limit allows and capacities that L does and
+    does not divide."""
+    steps, counters = time_limit_stream(seed, num_lanes, num_adds, time_limit, p_term)
+    rng = np.random.default_rng(seed + 1)
+    stored = buffer.init(compact_example(), num_lanes, capacity)
+    compact = buffer.init(compact_example(), num_lanes, capacity, compact_next_obs=True,
+                          time_limit=time_limit)
+    garbage = jax.tree.map(lambda x: x + 77, steps[0])
+    garbage = dict(garbage, truncated=np.ones(num_lanes, bool), terminated=np.zeros(num_lanes, bool))
+    for tr, count in zip(steps, counters, strict=True):
+        if rng.random() < p_noop:
+            stored = add_jit(stored, garbage, 0, jnp.bool_(False))
+            compact = add_jit(compact, garbage, 0, jnp.bool_(False))
+        stored = add_jit(stored, tr, int(count))
+        compact = add_jit(compact, tr, int(count))
+        want, got, terminal = _live_next_obs(stored, compact)
+        np.testing.assert_array_equal(got[~terminal], want[~terminal])
+        assert np.all(np.isfinite(got))
+
+
+def test_a_ring_one_entry_short_is_caught():
+    """The ring size is tight: with one entry fewer than ring_entries, capacity 5 and truncations
+    every 2 steps, a live truncated slot's entry is reused; the read is NaN (the owner check),
+    never another episode's final observation."""
+    steps, counters = time_limit_stream(0, 1, 20, 2, 0.0)
+    short = buffer.init(compact_example(), 1, 5, compact_next_obs=True, time_limit=2)
+    assert buffer.ring_entries(5, 2) == 3
+    trimmed = lambda x: x[:, :2]  # noqa: E731
+    short = short.replace(final_obs=trimmed(short.final_obs), final_slot=trimmed(short.final_slot))
+    stored = buffer.init(compact_example(), 1, 5)
+    stale = 0
+    for tr, count in zip(steps, counters, strict=True):
+        stored, short = buffer.add(stored, tr, int(count)), buffer.add(short, tr, int(count))
+        want, got, terminal = _live_next_obs(stored, short)
+        ok = np.all(got == want, axis=-1)
+        assert np.all(ok | np.all(np.isnan(got), axis=-1))  # right, or NaN: never a wrong value
+        stale += int(np.sum(~ok))
+    assert stale > 0

@@ -187,18 +187,19 @@ def test_compact_replay_trains_identically():
 
 
 def test_compact_replay_checkpoint_resumes_bit_exact(tmp_path):
-    """A compact buffer's extra state (the final-observation ring, its indices and counters, the
-    head's next observations) survives an orbax checkpoint: a run resumed from its checkpoint 1
-    of 3 ends with the uninterrupted run's metrics and state."""
+    """A compact buffer's extra state (the final-observation ring, its indices, owners and
+    counters, the head's next observations) survives an orbax checkpoint: a run resumed from its
+    checkpoint 1 of 3 ends with the uninterrupted run's metrics and state. MountainCar's random
+    policy truncates every 200 steps, so each lane's one-entry ring is written and reused."""
     import csv
     import json
     import shutil
 
     def go(out, resume=False):
-        config = dqn.DQNConfig(steps=600, eval_every=200, num_envs=2, buffer_size=64,
-                               batch_size=8, learning_starts=20, eval_episodes=1, n_max=4,
-                               compact_replay=True, checkpoint_every=1, keep=5, out=str(out),
-                               progress=False, resume=resume)
+        config = dqn.DQNConfig(env="MountainCar-v0", steps=1200, eval_every=400, num_envs=2,
+                               buffer_size=64, batch_size=8, learning_starts=20, eval_episodes=1,
+                               n_max=4, compact_replay=True, checkpoint_every=1, keep=5,
+                               out=str(out), progress=False, resume=resume)
         return run_lib.run("dqn", config, dqn.make_trainer, log=lambda line: None)
 
     go(tmp_path / "ref")
@@ -211,7 +212,9 @@ def test_compact_replay_checkpoint_resumes_bit_exact(tmp_path):
     ref_state, ref_step = run_lib.restore_checkpoint(tmp_path / "ref")
     cut_state, cut_step = run_lib.restore_checkpoint(tmp_path / "cut")
     assert ref_step == cut_step == 3
-    assert ref_state["buffer"]["final_obs"] is not None
+    assert np.asarray(ref_state["buffer"]["final_obs"]).shape[-2] == 1  # [rows, lanes, ceil(32 / 200), obs]
+    assert np.all(np.asarray(ref_state["buffer"]["final_slot"]) >= 0)  # written
+    assert np.all(np.asarray(ref_state["buffer"]["final_obs"]) != 0)
     for x, y in zip(jax.tree.leaves(ref_state), jax.tree.leaves(cut_state), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     def rows(run):

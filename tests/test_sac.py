@@ -456,16 +456,19 @@ def test_overlapped_chunk_copies_no_replay_storage_and_keeps_the_annotation():
                                              ("adaptive", True)])
 def test_compact_replay_trains_identically(target, overlap):
     """``compact_replay`` (no per-step next_obs in replay) trains exactly as the stored layout:
-    800 steps on 2 Pendulum lanes cross two 200-step time limits per lane (truncations that
-    bootstrap from the ring's final observations) and wrap a 256-slot lane buffer; also with
-    ``overlap_updates``, whose adds are delayed a step and skipped (advance=False) at the first."""
-    kw = dict(target=target, steps=800, eval_every=400, buffer_size=512, learning_starts=100,
+    1,200 steps on 2 Pendulum lanes cross three 200-step time limits per lane (truncations that
+    bootstrap from the ring's final observations) and wrap a 128-slot lane buffer three times,
+    whose one-entry ring each truncation reuses; also with ``overlap_updates``, whose adds are
+    delayed a step and skipped (advance=False) at the first."""
+    kw = dict(target=target, steps=1200, eval_every=400, buffer_size=256, learning_starts=100,
               overlap_updates=overlap)
     results = []
     for compact in (False, True):
         tr = sac.make_trainer(tiny_config(compact_replay=compact, **kw))
         state, m = jax.jit(tr.train)(jax.random.PRNGKey(3), tr.variant)
         assert state.buffer.compact == compact
+        if compact:
+            assert state.buffer.final_obs.shape[1] == 1 and np.all(state.buffer.final_slot >= 0)
         results.append((state.params, m))
     (p_stored, m_stored), (p_compact, m_compact) = results
     for x, y in zip(jax.tree.leaves((p_stored, m_stored)), jax.tree.leaves((p_compact, m_compact)),
