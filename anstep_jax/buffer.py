@@ -225,12 +225,12 @@ def init(example: dict[str, Any], num_lanes: int, capacity_per_lane: int,
         if (obs.shape, obs.dtype) != (next_obs.shape, next_obs.dtype):
             raise ValueError(f"compact_next_obs needs obs and next_obs alike, got "
                              f"{obs.shape} {obs.dtype} and {next_obs.shape} {next_obs.dtype}")
+        ring = ring_entries(capacity_per_lane, int(time_limit))
         compact = dict(
-            final_obs=zeros(obs, num_lanes, ring_entries(capacity_per_lane, int(time_limit))),
+            final_obs=zeros(obs, num_lanes, ring),
             final_index=jnp.zeros((num_lanes, capacity_per_lane), jnp.int32),
             final_count=jnp.zeros((num_lanes,), jnp.int32),
-            final_slot=jnp.full((num_lanes, ring_entries(capacity_per_lane, int(time_limit))), -1,
-                                jnp.int32),
+            final_slot=jnp.full((num_lanes, ring), -1, jnp.int32),
             head_next_obs=zeros(obs, num_lanes),
         )
     return BufferState(
