@@ -665,16 +665,19 @@ def test_compact_buffer_misuse_raises():
         buffer.add(state, tr, 0)
 
 
+@jax.jit
+def _read_every_slot(compact):
+    lanes, capacity = compact.num_lanes, compact.capacity
+    lane, slot = jnp.meshgrid(jnp.arange(lanes), jnp.arange(capacity), indexing="ij")
+    return buffer._read(compact, "next_obs", lane, slot)
+
+
 def _live_next_obs(stored, compact):
     """Every written (lane, slot) of both layouts: (stored next_obs, compact read, terminal)."""
-    lanes, capacity = stored.num_lanes, stored.capacity
     size = int(stored.size)
-    lane, slot = np.meshgrid(np.arange(lanes), np.arange(size), indexing="ij")
-    lane, slot = jnp.asarray(lane.ravel()), jnp.asarray(slot.ravel())
-    got = np.asarray(buffer._read(compact, "next_obs", lane, slot))
-    want = np.asarray(stored.data["next_obs"][lane, slot])
-    terminal = np.asarray(stored.data["terminated"][lane, slot]).astype(bool)
-    assert capacity >= size
+    got = np.asarray(_read_every_slot(compact))[:, :size].reshape(-1, 3)
+    want = np.asarray(stored.data["next_obs"])[:, :size].reshape(-1, 3)
+    terminal = np.asarray(stored.data["terminated"])[:, :size].astype(bool).reshape(-1)
     return want, got, terminal
 
 
