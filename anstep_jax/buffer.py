@@ -138,6 +138,11 @@ def _take(x: Array, lane: Array, slot: Array) -> Array:
     return x.reshape((lanes * capacity,) + x.shape[2:])[flat]
 
 
+def _expand(mask: Array, like: Array) -> Array:
+    """``mask`` with trailing unit axes, to select between arrays shaped like ``like``."""
+    return mask.reshape(mask.shape + (1,) * (like.ndim - mask.ndim))
+
+
 def _take_lane(x: Array, lane: Array) -> Array:
     """``x[lane]`` of per-lane storage ``[num_lanes, ...]``, its index materialised (see _take)."""
     return x[jax.lax.optimization_barrier(lane)]
@@ -158,13 +163,11 @@ def _next_obs(state: BufferState, lane: Array, slot: Array) -> Array:
         # truncation ever come sooner than time_limit steps after the last, the reused entry reads
         # NaN (and stops a trainer as a non-finite loss) rather than another episode's final obs.
         stale = _take(state.final_slot, lane, entry) != slot
-        final = jnp.where(stale.reshape(stale.shape + (1,) * (final.ndim - stale.ndim)),
-                          jnp.nan, final)
+        final = jnp.where(_expand(stale, final), jnp.nan, final)
     newest = slot == (state.pos - 1) % capacity
     head = _take_lane(state.head_next_obs, lane)
-    extra = (1,) * (following.ndim - slot.ndim)
-    pick = lambda mask: mask.reshape(mask.shape + extra)  # noqa: E731
-    return jnp.where(pick(newest), head, jnp.where(pick(truncated), final, following))
+    return jnp.where(_expand(newest, head), head,
+                     jnp.where(_expand(truncated, final), final, following))
 
 
 def _read(state: BufferState, name: str, lane: Array, slot: Array) -> Any:
@@ -298,13 +301,12 @@ def _add_next_obs(state: BufferState, next_obs: Array, truncated: Array,
     chex.assert_shape(next_obs, state.head_next_obs.shape)
     lanes = jnp.arange(state.num_lanes)
     count = state.final_count
-    write = jnp.asarray(truncated).astype(bool) & jnp.asarray(advance, bool)
-    extra = (1,) * (next_obs.ndim - 1)
+    advance = jnp.asarray(advance, bool)
+    write = jnp.asarray(truncated).astype(bool) & advance
     old = state.final_obs[lanes, count]
-    final_obs = state.final_obs.at[lanes, count].set(
-        jnp.where(write.reshape(write.shape + extra), next_obs, old))
+    final_obs = state.final_obs.at[lanes, count].set(jnp.where(_expand(write, old), next_obs, old))
     keep_index = jax.lax.dynamic_index_in_dim(state.final_index, state.pos, axis=1, keepdims=False)
-    index = jnp.where(jnp.asarray(advance, bool), count, keep_index)
+    index = jnp.where(advance, count, keep_index)
     ring = state.final_obs.shape[1]
     owner = state.final_slot[lanes, count]
     final_slot = state.final_slot.at[lanes, count].set(jnp.where(write, state.pos, owner))
@@ -313,7 +315,7 @@ def _add_next_obs(state: BufferState, next_obs: Array, truncated: Array,
         final_slot=final_slot,
         final_index=jax.lax.dynamic_update_index_in_dim(state.final_index, index, state.pos, axis=1),
         final_count=jnp.where(write, jnp.where(count + 1 >= ring, 0, count + 1), count),
-        head_next_obs=jnp.where(jnp.asarray(advance, bool), next_obs, state.head_next_obs),
+        head_next_obs=jnp.where(advance, next_obs, state.head_next_obs),
     )
 
 

@@ -29,6 +29,13 @@ class TargetParams:
     decay: jax.Array  # float32 scalar, learner updates; inf for a fixed n
 
 
+# The --compact-replay flag of every replay agent (anstep_jax.buffer, "Compact replay").
+COMPACT_REPLAY_HELP = ("keep no per-step next_obs in replay: derive it from the next step's obs, a "
+                       "per-lane ring of final observations at time-limit truncations and each "
+                       "lane's newest next observation (halves the observations replay holds; the "
+                       "same targets: anstep_jax.buffer)")
+
+
 def validate_replay(config) -> None:
     """Checks every replay agent shares: the buffer holds a window per lane, the batch fits."""
     from anstep_jax.config import ConfigError

@@ -25,6 +25,7 @@ from anstep_jax import envs as envs_lib
 from anstep_jax import networks
 from anstep_jax import targets as targets_lib
 from anstep_jax.agents.common import (
+    COMPACT_REPLAY_HELP,
     LEARN_GATES,
     TargetParams,
     Trainer,
@@ -76,10 +77,7 @@ class DQNConfig(RunConfig):
                          "the same values either way", choices=LEARN_GATES)
     eval_every: int = _f(25_000, "environment steps between greedy evaluations")
     steps: int = _f(500_000, "environment steps per seed")
-    compact_replay: bool = _f(False, "keep no per-step next_obs in replay: derive it from the next "
-                            "step's obs, a per-lane ring of final observations at time-limit "
-                            "truncations and each lane's newest next observation (halves the "
-                            "observations replay holds; the same targets: anstep_jax.buffer)")
+    compact_replay: bool = _f(False, COMPACT_REPLAY_HELP)
 
     def validate(self) -> None:
         super().validate()

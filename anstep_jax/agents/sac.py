@@ -43,6 +43,7 @@ from anstep_jax import envs as envs_lib
 from anstep_jax import networks
 from anstep_jax import targets as targets_lib
 from anstep_jax.agents.common import (
+    COMPACT_REPLAY_HELP,
     TargetParams,
     Trainer,
     chunk_metrics,
@@ -128,10 +129,7 @@ class SACConfig(RunConfig):
                             "XLA_FLAGS=--xla_gpu_experimental_stream_annotation=true). The "
                             "annotation aborted XLA's GPU compiler on jax 0.11.2 (H100, "
                             "2026-12-14: hlo_computation.cc:185 param_no check), so it is opt-in")
-    compact_replay: bool = _f(False, "keep no per-step next_obs in replay: derive it from the next "
-                            "step's obs, a per-lane ring of final observations at time-limit "
-                            "truncations and each lane's newest next observation (halves the "
-                            "observations replay holds; the same targets: anstep_jax.buffer)")
+    compact_replay: bool = _f(False, COMPACT_REPLAY_HELP)
     store_env_state: bool = _f(False, "also store the gymnax env state before each step and the "
                                "true state after it (before any auto-reset) in replay, for "
                                "anstep_jax.analysis (gymnax envs only; training is unchanged)")
