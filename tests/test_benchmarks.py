@@ -142,3 +142,22 @@ def test_profile_program_summarises_a_traced_chunk(tmp_path):
 def test_profile_program_bad_override_fails_before_compiling(tmp_path, capsys):
     assert load("profile_program").main(["--set", "num_envs=0", "--out", str(tmp_path / "never")]) == 2
     assert "--num-envs must be >= 1" in capsys.readouterr().err and not (tmp_path / "never").exists()
+
+
+def test_env_step_ops_counts_instructions_with_tuple_results():
+    """A fusion or while whose result is a tuple counts too (the bug a one-shape pattern had)."""
+    count_ops = load("env_step_ops").count_ops
+    hlo = "\n".join([
+        "  %fusion.1 = f32[4]{0} fusion(f32[4]{0} %p), kind=kLoop, calls=%c1",
+        "  %fusion.2 = (f32[4]{0}, s32[]) fusion(f32[4]{0} %p), kind=kLoop, calls=%c2",
+        "  ROOT %while.3 = (s32[], f32[4]{0}) while((s32[], f32[4]{0}) %t), body=%b",
+        "  %scatter.4 = f32[4]{0} scatter(f32[4]{0} %a, s32[1]{0} %i, f32[1]{0} %u)",
+        "  %add.5 = f32[4]{0} add(f32[4]{0} %a, f32[4]{0} %b), metadata={op_name=\"fusion(\"}",
+    ])
+    assert count_ops(hlo) == {"fusion": 2, "scatter": 1, "while": 1, "sort": 0, "dot": 0}
+
+
+def test_env_step_ops_runs_on_a_small_env(capsys):
+    load("env_step_ops").main(["--envs", "CartPole-v1", "--num-envs", "4", "--repeats", "2"])
+    row = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| CartPole")]
+    assert len(row) == 1 and int(row[0].split("|")[2]) > 0  # at least one fusion

@@ -1,0 +1,73 @@
+"""What one batched environment step compiles to, per env: top-level fusions, scatters and while
+loops of its optimized HLO, and its time on this machine.
+
+    python benchmarks/env_step_ops.py --envs Breakout-MinAtar,Seaquest-MinAtar --num-envs 240
+
+On a GPU, a step this small is latency-bound: its time grows with the number of kernels it
+launches (about one per fusion, scatter or dot) more than with the work in each, so the counts
+are a device-independent hint of why one game's program runs slower than another's.  On the CPU
+backend a fusion is a CPU loop nest and threefry a while loop (one custom call on a GPU), so the
+counts are a proxy for GPU kernels, good for comparing envs with each other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import time
+
+import jax
+
+from anstep_jax import envs
+
+OPS = ("fusion", "scatter", "while", "sort", "dot")
+_INSTR = r"^\s*(?:ROOT )?%\S+ = (?:\(.*?\)|\S+) {}\("  # result type: one shape or a tuple
+
+
+def count_ops(hlo_text: str) -> dict[str, int]:
+    """Instructions of each kind in ``OPS`` over all computations of ``hlo_text``."""
+    return {k: len(re.findall(_INSTR.format(k), hlo_text, re.M)) for k in OPS}
+
+
+def batched_step(env: envs.Env, num_envs: int):
+    """A jitted ``(key, states) -> (states, EnvStep)`` over ``num_envs`` environments, random actions."""
+    def step(key, states):
+        if env.discrete:
+            actions = jax.random.randint(key, (num_envs,), 0, env.num_actions)
+        else:
+            actions = jax.random.uniform(key, (num_envs, env.num_actions), minval=env.action_low,
+                                         maxval=env.action_high)
+        return jax.vmap(env.step)(jax.random.split(key, num_envs), states, actions)
+    return jax.jit(step)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--envs", default="Breakout-MinAtar,Seaquest-MinAtar,Freeway-MinAtar,"
+                   "SpaceInvaders-MinAtar,Asterix-MinAtar")
+    p.add_argument("--num-envs", type=int, default=240)
+    p.add_argument("--repeats", type=int, default=50)
+    args = p.parse_args(argv)
+    names = [n.strip() for n in args.envs.split(",") if n.strip()]
+    for name in names:
+        envs.check_env_name(name)
+    print(f"device {jax.devices()[0].device_kind}, jax {jax.__version__}, {args.num_envs} envs")
+    print("| env | " + " | ".join(OPS) + " | ms per batched step |")
+    print("|---|" + "---|" * (len(OPS) + 1))
+    for name in names:
+        env = envs.make_env(name)
+        states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), args.num_envs))[1]
+        step = batched_step(env, args.num_envs)
+        counts = count_ops(step.lower(jax.random.PRNGKey(1), states).compile().as_text())
+        jax.block_until_ready(step(jax.random.PRNGKey(1), states))
+        start = time.perf_counter()
+        for i in range(args.repeats):
+            out = step(jax.random.PRNGKey(i), states)
+        jax.block_until_ready(out)
+        ms = (time.perf_counter() - start) / args.repeats * 1e3
+        print(f"| {name} | " + " | ".join(str(counts[k]) for k in OPS) + f" | {ms:.2f} |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
