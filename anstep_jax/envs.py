@@ -112,8 +112,8 @@ def _asterix_without_while_loop():
 # runs as its own kernel.  The functions below give bit-identical results with gathers, compares
 # and reductions instead (``tests/test_envs.py`` checks them against gymnax's own helpers and a
 # whole rollout step for step).  On a CPU they are slower (a 240-env Seaquest step: 10.7 ms
-# against gymnax's 8.2, the best of 6 alternating rounds on 2 cores; the 6-row program 0.87x), so
-# they are off until a GPU measurement says otherwise:
+# against gymnax's 8.2, the best of 6 alternating rounds on 2 cores; the 6-row program 0.87x), and
+# on an H100 too (the 24-row program 0.92x, benchmarks/RESULTS.md session 17), so they are off:
 # ``benchmarks/bench_minatar.py --config experiments/configs/minatar_seaquest.yaml --field
 # seaquest_gather --values off,on`` compares them in one process.  ``SEAQUEST_GATHER = True``
 # (read when a step is traced) turns them on.
