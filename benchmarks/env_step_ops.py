@@ -13,20 +13,27 @@ counts are a proxy for GPU kernels, good for comparing envs with each other.
 from __future__ import annotations
 
 import argparse
-import re
+import collections
+import sys
 import time
+from pathlib import Path
 
 import jax
 
-from anstep_jax import envs
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import hlo_kernels  # noqa: E402
+
+from anstep_jax import envs  # noqa: E402
 
 OPS = ("fusion", "scatter", "while", "sort", "dot")
-_INSTR = r"^\s*(?:ROOT )?%\S+ = (?:\(.*?\)|\S+) {}\("  # result type: one shape or a tuple
 
 
 def count_ops(hlo_text: str) -> dict[str, int]:
-    """Instructions of each kind in ``OPS`` over all computations of ``hlo_text``."""
-    return {k: len(re.findall(_INSTR.format(k), hlo_text, re.M)) for k in OPS}
+    """Instructions of each kind in ``OPS`` over all computations of ``hlo_text``
+    (``hlo_kernels.INSTR``'s opcode; a result type may be one shape or a tuple)."""
+    kinds = collections.Counter(m.group(4) for m in map(hlo_kernels.INSTR.match,
+                                                        hlo_text.split("\n")) if m)
+    return {k: kinds[k] for k in OPS}
 
 
 def batched_step(env: envs.Env, num_envs: int):
