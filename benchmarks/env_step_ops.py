@@ -36,6 +36,26 @@ def count_ops(hlo_text: str) -> dict[str, int]:
     return {k: kinds[k] for k in OPS}
 
 
+def fusions_by_function(hlo_text: str, env_file: str) -> collections.Counter:
+    """Top-level fusions of ``hlo_text`` by the function of ``env_file`` (a basename, such as
+    ``seaquest.py``) they were traced in: the outermost but one frame of that file in each
+    fusion's stack, i.e. the function the env's step calls (``step_env`` itself where it is the
+    only frame; ``(elsewhere)`` where none is, as for the auto-reset's select or no metadata)."""
+    comps, stack = hlo_kernels.parse(hlo_text)
+    fused = {c for instrs in comps.values() for i in instrs if i["op"] == "fusion"
+             for c in i["calls"]}
+    by = collections.Counter()
+    for name, instrs in comps.items():
+        if name in fused:
+            continue
+        for i in instrs:
+            if i["op"] != "fusion":
+                continue
+            own = [fn for f, fn, _ in (stack(i["frame"]) if i["frame"] else []) if f == env_file]
+            by[own[-2] if len(own) > 1 else own[0] if own else "(elsewhere)"] += 1
+    return by
+
+
 def batched_step(env: envs.Env, num_envs: int):
     """A jitted ``(key, states) -> (states, EnvStep)`` over ``num_envs`` environments, random actions."""
     def step(key, states):
@@ -54,6 +74,8 @@ def main(argv=None):
                    "SpaceInvaders-MinAtar,Asterix-MinAtar")
     p.add_argument("--num-envs", type=int, default=240)
     p.add_argument("--repeats", type=int, default=50)
+    p.add_argument("--by-function", type=int, default=0, metavar="K",
+                   help="also list each env's K functions that trace the most fusions")
     args = p.parse_args(argv)
     names = [n.strip() for n in args.envs.split(",") if n.strip()]
     for name in names:
@@ -61,11 +83,13 @@ def main(argv=None):
     print(f"device {jax.devices()[0].device_kind}, jax {jax.__version__}, {args.num_envs} envs")
     print("| env | " + " | ".join(OPS) + " | ms per batched step |")
     print("|---|" + "---|" * (len(OPS) + 1))
+    by_function = {}
     for name in names:
         env = envs.make_env(name)
         states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), args.num_envs))[1]
         step = batched_step(env, args.num_envs)
-        counts = count_ops(step.lower(jax.random.PRNGKey(1), states).compile().as_text())
+        hlo = step.lower(jax.random.PRNGKey(1), states).compile().as_text()
+        counts = count_ops(hlo)
         jax.block_until_ready(step(jax.random.PRNGKey(1), states))
         start = time.perf_counter()
         for i in range(args.repeats):
@@ -74,6 +98,20 @@ def main(argv=None):
         ms = (time.perf_counter() - start) / args.repeats * 1e3
         print(f"| {name} | " + " | ".join(str(counts[k]) for k in OPS) + f" | {ms:.2f} |",
               flush=True)
+        if args.by_function:
+            by = fusions_by_function(hlo, env_file(name))
+            by_function[name] = ", ".join(f"{fn} {n}" for fn, n in by.most_common(args.by_function))
+    for name, line in by_function.items():
+        print(f"{name} fusions by function: {line}")
+
+
+def env_file(name: str) -> str:
+    """Basename of the source file of gymnax env ``name``'s class (where its step is written)."""
+    import inspect
+
+    import gymnax
+
+    return Path(inspect.getfile(type(gymnax.make(name)[0]))).name
 
 
 if __name__ == "__main__":

@@ -157,7 +157,26 @@ def test_env_step_ops_counts_instructions_with_tuple_results():
     assert count_ops(hlo) == {"fusion": 2, "scatter": 1, "while": 1, "sort": 0, "dot": 0}
 
 
-def test_env_step_ops_runs_on_a_small_env(capsys):
-    load("env_step_ops").main(["--envs", "CartPole-v1", "--num-envs", "4", "--repeats", "2"])
-    row = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| CartPole")]
+def test_env_step_ops_runs_on_a_small_env_and_attributes_every_fusion(capsys):
+    ops = load("env_step_ops")
+    ops.main(["--envs", "CartPole-v1", "--num-envs", "4", "--repeats", "2", "--by-function", "3"])
+    out = capsys.readouterr().out.splitlines()
+    row = [ln for ln in out if ln.startswith("| CartPole")]
     assert len(row) == 1 and int(row[0].split("|")[2]) > 0  # at least one fusion
+    assert any(ln.startswith("CartPole-v1 fusions by function: ") for ln in out)
+    # each top-level fusion lands in exactly one function (fused bodies are not counted again)
+    import jax
+
+    from anstep_jax import envs
+    env = envs.make_env("CartPole-v1")
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))[1]
+    hlo = ops.batched_step(env, 4).lower(jax.random.PRNGKey(1), states).compile().as_text()
+    by = ops.fusions_by_function(hlo, ops.env_file("CartPole-v1"))
+    assert ops.env_file("CartPole-v1") == "cartpole.py"
+    comps, _ = ops.hlo_kernels.parse(hlo)
+    fused = {c for instrs in comps.values() for i in instrs if i["op"] == "fusion"
+             for c in i["calls"]}
+    top = sum(i["op"] == "fusion" for name, instrs in comps.items() if name not in fused
+              for i in instrs)
+    assert sum(by.values()) == top > 0
+    assert set(by) - {"(elsewhere)"}, "no fusion was traced to cartpole.py"
