@@ -38,9 +38,10 @@ def count_ops(hlo_text: str) -> dict[str, int]:
 
 def fusions_by_function(hlo_text: str, env_file: str) -> collections.Counter:
     """Top-level fusions of ``hlo_text`` by the function of ``env_file`` (a basename, such as
-    ``seaquest.py``) they were traced in: the outermost but one frame of that file in each
-    fusion's stack, i.e. the function the env's step calls (``step_env`` itself where it is the
-    only frame; ``(elsewhere)`` where none is, as for the auto-reset's select or no metadata)."""
+    ``seaquest.py``) they were traced in: the outermost frame of that file in each fusion's stack
+    (``reset_env``, which gymnax's auto-reset runs every step, ``get_obs``, ...), or, inside
+    ``step_env``, the function it called (``step_env`` itself where it is the only frame);
+    ``(elsewhere)`` where no frame is in that file (the auto-reset's selects, no metadata)."""
     comps, stack = hlo_kernels.parse(hlo_text)
     fused = {c for instrs in comps.values() for i in instrs if i["op"] == "fusion"
              for c in i["calls"]}
@@ -52,7 +53,10 @@ def fusions_by_function(hlo_text: str, env_file: str) -> collections.Counter:
             if i["op"] != "fusion":
                 continue
             own = [fn for f, fn, _ in (stack(i["frame"]) if i["frame"] else []) if f == env_file]
-            by[own[-2] if len(own) > 1 else own[0] if own else "(elsewhere)"] += 1
+            if not own:
+                by["(elsewhere)"] += 1
+            else:  # inside step_env: the function it called; else the outermost (reset_env)
+                by[own[-2] if own[-1].endswith("step_env") and len(own) > 1 else own[-1]] += 1
     return by
 
 
