@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import argparse
 import collections
+import inspect
 import sys
 import time
 from pathlib import Path
 
+import gymnax
 import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -72,6 +74,11 @@ def batched_step(env: envs.Env, num_envs: int):
     return jax.jit(step)
 
 
+def env_file(name: str) -> str:
+    """Basename of the source file of gymnax env ``name``'s class (where its step is written)."""
+    return Path(inspect.getfile(type(gymnax.make(name)[0]))).name
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--envs", default="Breakout-MinAtar,Seaquest-MinAtar,Freeway-MinAtar,"
@@ -84,6 +91,8 @@ def main(argv=None):
     names = [n.strip() for n in args.envs.split(",") if n.strip()]
     for name in names:
         envs.check_env_name(name)
+        if args.by_function and name in envs.BRAX_ENVS:
+            p.error(f"--by-function reads gymnax source files; {name} is a brax env")
     print(f"device {jax.devices()[0].device_kind}, jax {jax.__version__}, {args.num_envs} envs")
     print("| env | " + " | ".join(OPS) + " | ms per batched step |")
     print("|---|" + "---|" * (len(OPS) + 1))
@@ -107,15 +116,6 @@ def main(argv=None):
             by_function[name] = ", ".join(f"{fn} {n}" for fn, n in by.most_common(args.by_function))
     for name, line in by_function.items():
         print(f"{name} fusions by function: {line}")
-
-
-def env_file(name: str) -> str:
-    """Basename of the source file of gymnax env ``name``'s class (where its step is written)."""
-    import inspect
-
-    import gymnax
-
-    return Path(inspect.getfile(type(gymnax.make(name)[0]))).name
 
 
 if __name__ == "__main__":
