@@ -64,9 +64,9 @@ class Env:
     step: Callable[[jax.Array, Any, jax.Array], tuple[Any, EnvStep]]
     obs_storage_dtype: Any = jnp.float32  # dtype observations are kept in replay
     family: str = "gymnax"
-    # Pooled resets (brax, ``make(..., reset_pool=True)``): ``refresh_starts(key, state)`` draws
-    # the next episode's fresh initial state where the last one was used; agents call it every K
-    # steps under an unbatched ``lax.cond`` so the reset's physics runs 1/K of the steps.
+    # Pooled resets (``make_env(..., reset_pool=True)``): ``refresh_starts(key, state)`` draws
+    # the next episode's fresh initial state where the last one was used; agents call it between
+    # blocks of K iterations (``agents.common.scan_iterations``), so the reset runs on 1/K of the steps.
     refresh_starts: Callable[[jax.Array, Any], Any] | None = None
 
 
@@ -198,7 +198,27 @@ def _seaquest_without_scatter():
 _TRACING = {"Asterix-MinAtar": _asterix_without_while_loop, "Seaquest-MinAtar": _seaquest_without_scatter}
 
 
-def _gymnax_env(name: str) -> Env:
+@struct.dataclass
+class GymnaxPoolState:
+    """A gymnax env's state with the first step of its next episode kept aside (``reset_pool``)."""
+
+    inner: Any  # the gymnax EnvState of the current episode
+    next_obs: jax.Array  # first observation of the next episode
+    next_state: Any  # its gymnax EnvState
+    next_start_fresh: jax.Array  # bool: the kept start has not been used yet
+
+
+def _gymnax_env(name: str, reset_pool: bool = False) -> Env:
+    """Adapter over the gymnax env ``name``.
+
+    ``reset_pool=False``: gymnax's own auto-resetting ``step``, which computes ``reset_env`` at
+    every step and selects it where the episode ended (under ``vmap``, for every env on every step).
+    ``reset_pool=True``: each env keeps the first observation and state of its next episode, drawn
+    by ``Env.refresh_starts`` (which the agent calls every K steps); ``step`` runs gymnax's
+    ``step_env`` and its time limit and only swaps the kept start in.  Steps that end no episode
+    are gymnax's to the bit (the same key split; ``tests/test_envs.py``).  An env whose episode
+    ends twice between two refreshes starts the second from the same state as the first.
+    """
     import gymnax
 
     env, params = gymnax.make(name)
@@ -210,6 +230,12 @@ def _gymnax_env(name: str) -> Env:
     gymnax_reset = getattr(type(env).reset, "__wrapped__", type(env).reset)
     gymnax_step = getattr(type(env).step, "__wrapped__", type(env).step)
 
+    def env_step(obs, reward, terminated, truncated, final_obs):
+        terminated = jnp.asarray(terminated, jnp.bool_)
+        truncated = jnp.logical_and(jnp.asarray(truncated, jnp.bool_), ~terminated)
+        return EnvStep(obs=obs, reward=jnp.asarray(reward, jnp.float32), terminated=terminated,
+                       truncated=truncated, final_obs=final_obs)
+
     def reset(key):
         with tracing():
             return gymnax_reset(env, key, params)
@@ -217,15 +243,33 @@ def _gymnax_env(name: str) -> Env:
     def step(key, state, action):
         with tracing():
             obs, state, reward, terminated, truncated, info = gymnax_step(env, key, state, action, params)
-        terminated = jnp.asarray(terminated, jnp.bool_)
-        truncated = jnp.logical_and(jnp.asarray(truncated, jnp.bool_), ~terminated)
-        return state, EnvStep(
-            obs=obs,
-            reward=jnp.asarray(reward, jnp.float32),
-            terminated=terminated,
-            truncated=truncated,
-            final_obs=info["final_observation"],
-        )
+        return state, env_step(obs, reward, terminated, truncated, info["final_observation"])
+
+    def pooled_reset(key):
+        k_now, k_next = jax.random.split(key)
+        obs, inner = reset(k_now)
+        next_obs, next_state = reset(k_next)
+        return obs, GymnaxPoolState(inner=inner, next_obs=next_obs, next_state=next_state,
+                                    next_start_fresh=jnp.bool_(True))
+
+    def pooled_step(key, state: GymnaxPoolState, action):
+        key_step, _ = jax.random.split(key)  # gymnax's own split: the same transition
+        with tracing():
+            obs_st, inner_st, reward, terminated, _ = env.step_env(key_step, state.inner, action, params)
+            truncated = env.is_truncated(inner_st, params)
+        ended = jnp.logical_or(terminated, truncated)
+        inner = jax.tree.map(lambda a, b: jax.lax.select(ended, a, b), state.next_state, inner_st)
+        obs = jax.lax.select(ended, state.next_obs, obs_st)
+        state = state.replace(inner=inner, next_start_fresh=state.next_start_fresh & ~ended)
+        return state, env_step(obs, reward, terminated, truncated, obs_st)
+
+    def refresh_starts(key, state: GymnaxPoolState) -> GymnaxPoolState:
+        next_obs, next_state = reset(key)
+        keep = state.next_start_fresh
+        pick = functools.partial(jax.tree.map, lambda old, new: jnp.where(keep, old, new))
+        return state.replace(next_obs=pick(state.next_obs, next_obs),
+                             next_state=pick(state.next_state, next_state),
+                             next_start_fresh=jnp.bool_(True))
 
     obs, _ = jax.eval_shape(reset, jax.random.PRNGKey(0))
     space = env.action_space(params)
@@ -238,11 +282,12 @@ def _gymnax_env(name: str) -> Env:
         action_low=0.0 if discrete else float(jnp.min(space.low)),
         action_high=0.0 if discrete else float(jnp.max(space.high)),
         max_episode_steps=int(params.max_steps_in_episode),
-        reset=reset,
-        step=step,
+        reset=pooled_reset if reset_pool else reset,
+        step=pooled_step if reset_pool else step,
         # MinAtar observations are 0/1 planes: keep them as bytes in replay (4x less memory).
         obs_storage_dtype=jnp.bool_ if name in MINATAR else jnp.float32,
         family="gymnax",
+        refresh_starts=refresh_starts if reset_pool else None,
     )
 
 
@@ -270,4 +315,7 @@ def make_env(name: str, **kwargs) -> Env:
         from anstep_jax import envs_brax
 
         return envs_brax.make(name, **kwargs)
-    return _gymnax_env(name)
+    unknown = set(kwargs) - {"reset_pool"}
+    if unknown:
+        raise ConfigError(f"gymnax env {name!r} takes no {', '.join(sorted(unknown))} argument")
+    return _gymnax_env(name, **kwargs)

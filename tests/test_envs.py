@@ -3,9 +3,12 @@ scatter-free entity buffers equal gymnax's helpers."""
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -191,3 +194,96 @@ def test_seaquest_gather_switch_reaches_every_later_trace(monkeypatch):
 
     off, on, off_again = scatters(False), scatters(True), scatters(False)
     assert on < off == off_again
+
+
+# ------------------------------------------------------------------ pooled resets (reset_pool=True)
+@functools.cache
+def _pooled_rollout(name, steps, refresh):
+    """A jitted ``seed -> per-step arrays``: ``steps`` random steps of 3 lanes of the pooled
+    adapter, each beside gymnax's own auto-resetting step from the same state with the same key,
+    and the pooled state's ``refresh_starts`` after every step when ``refresh``."""
+    import gymnax
+
+    raw, params = gymnax.make(name)
+    pooled = envs.make_env(name, reset_pool=True)
+    lanes = 3
+
+    def body(state, key):
+        ka, ks, kr = jax.random.split(key, 3)
+        a = jax.random.randint(ka, (lanes,), 0, pooled.num_actions)
+        keys = jax.random.split(ks, lanes)
+        _, _, g_r, g_term, g_trunc, g_info = jax.vmap(raw.step, (0, 0, 0, None))(
+            keys, state.inner, a, params)
+        new, st = jax.vmap(pooled.step)(keys, state, a)
+        if refresh:
+            new = jax.vmap(pooled.refresh_starts)(jax.random.split(kr, lanes), new)
+        return new, dict(ours=(st.final_obs, st.reward, st.terminated, st.truncated),
+                         gymnax=(g_info["final_observation"], g_r, g_term, g_trunc & ~g_term),
+                         ended=g_term | g_trunc, obs=st.obs, kept=state.next_obs,
+                         fresh=new.next_start_fresh)
+
+    def run(seed):
+        key = jax.random.PRNGKey(seed)
+        _, state = jax.vmap(pooled.reset)(jax.random.split(key, lanes))
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
+
+    return jax.jit(run)
+
+
+def _pooled_against_gymnax(name, seed, steps, refresh, exact):
+    """Per step and lane: whether the pooled transition (final observation, reward, terminated,
+    truncated) is gymnax's (bit for bit if ``exact``, else to float32 rounding: XLA may fuse the
+    two steps of one program differently), whether an episode ended, whether the next observation
+    is the kept start where one did and the continued episode's elsewhere; the kept starts; and
+    whether each kept start is unused after the step."""
+    out = jax.tree.map(np.asarray, _pooled_rollout(name, steps, refresh)(seed))
+    same = ((lambda x, y: x == y) if exact else
+            (lambda x, y: np.isclose(x, y, rtol=1e-6, atol=1e-7) if x.dtype.kind == "f" else x == y))
+    lanes = out["ended"].shape[1]
+    per_lane = lambda m: m.reshape(m.shape[0], lanes, -1).all(axis=-1)  # noqa: E731
+    agree = np.ones_like(out["ended"])
+    for x, y in zip(out["ours"], out["gymnax"], strict=True):
+        agree &= per_lane(same(x, y))
+    ended = out["ended"]
+    swapped = per_lane(out["obs"] == out["kept"])
+    continued = per_lane(same(out["obs"], out["ours"][0]))
+    return agree, ended, np.where(ended, swapped, continued), out["kept"], out["fresh"]
+
+
+@settings(max_examples=4, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_pooled_reset_steps_are_gymnax_steps_and_swap_in_the_kept_start(seed):
+    """CartPole (episodes of tens of steps): every transition of the pooled adapter is gymnax's;
+    a step that ends an episode hands out the kept start, any other continues; after a refresh
+    every kept start is unused, and the starts handed out at a lane's successive ends differ (a
+    fresh draw each time)."""
+    agree, ended, right_obs, kept, fresh = _pooled_against_gymnax("CartPole-v1", seed, 300, True, False)
+    assert agree.all() and right_obs.all() and fresh.all()
+    assert ended.sum() >= 10  # the property was exercised
+    for lane in range(ended.shape[1]):
+        starts = kept[ended[:, lane], lane]
+        assert len({tuple(s) for s in starts}) == len(starts)
+
+
+def test_pooled_reset_without_refresh_reuses_the_kept_start():
+    """Never refreshed, a lane starts every episode from the one kept start (the documented price
+    of refreshing only every K steps)."""
+    agree, ended, right_obs, kept, fresh = _pooled_against_gymnax("CartPole-v1", 0, 200, False, False)
+    assert agree.all() and right_obs.all()
+    for lane in range(ended.shape[1]):
+        starts = kept[ended[:, lane], lane]
+        assert len(starts) >= 2 and len({tuple(s) for s in starts}) == 1
+    assert not fresh[-1].any()
+
+
+def test_pooled_reset_minatar_matches_gymnax_bit_for_bit():
+    """Breakout (integer game logic, boolean planes): the same check, bit for bit."""
+    agree, ended, right_obs, _, _ = _pooled_against_gymnax("Breakout-MinAtar", 1, 400, True, True)
+    assert agree.all() and right_obs.all() and ended.sum() >= 3
+
+
+def test_gymnax_env_rejects_brax_only_arguments():
+    from anstep_jax.config import ConfigError
+
+    with pytest.raises(ConfigError, match="gymnax env 'CartPole-v1' takes no episode_length argument"):
+        envs.make_env("CartPole-v1", episode_length=10)

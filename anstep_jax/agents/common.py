@@ -36,6 +36,26 @@ COMPACT_REPLAY_HELP = ("keep no per-step next_obs in replay: derive it from the 
                        "same targets: anstep_jax.buffer)")
 
 
+# The --reset-every flag of the agents that step gymnax or brax envs (make_env(..., reset_pool=True)).
+RESET_EVERY_HELP = ("0 computes a fresh reset inside every env step (under vmap, for every env and "
+                    "every step); K > 0 draws each env's next initial state at the start of each "
+                    "chunk and every K iterations instead, so the reset runs on 1/K of the steps "
+                    "(an env whose episodes end twice within K steps starts the second from the "
+                    "same state as the first)")
+
+
+def refresh_env_starts(env, num_envs: int):
+    """``between(state) -> state`` for :func:`scan_iterations`: each of the ``num_envs`` envs of
+    ``state.env_state`` draws the next episode's start where its last one was used
+    (``Env.refresh_starts``), with a key split from ``state.key``."""
+    def between(state):
+        key, k = jax.random.split(state.key)
+        env_state = jax.vmap(env.refresh_starts)(jax.random.split(k, num_envs), state.env_state)
+        return state.replace(key=key, env_state=env_state)
+
+    return between
+
+
 def validate_replay(config) -> None:
     """Checks every replay agent shares: the buffer holds a window per lane, the batch fits."""
     from anstep_jax.config import ConfigError
@@ -107,11 +127,32 @@ class Trainer:
         return jax.lax.scan(body, state, jnp.arange(self.num_chunks))
 
 
-def scan_iterations(iteration, state, variant: TargetParams, chunk, iters_per_chunk: int):
+def scan_iterations(iteration, state, variant: TargetParams, chunk, iters_per_chunk: int,
+                    every: int = 0, between=None):
     """Run ``iters_per_chunk`` iterations of chunk ``chunk`` as one scan; ``iteration(state,
-    variant, it) -> (state, per_iteration_metrics)`` with ``it`` the global, unbatched index."""
+    variant, it) -> (state, per_iteration_metrics)`` with ``it`` the global, unbatched index.
+
+    ``every = K > 0``: ``between(state) -> state`` also runs before the chunk's first iteration
+    and then before every K-th one (a shorter last block when K does not divide the chunk), as a
+    scan over blocks of K iterations: no conditional, so on a GPU no per-iteration host round trip
+    for a predicate (what a ``lax.cond`` on ``it % K`` would cost)."""
     its = chunk * iters_per_chunk + jnp.arange(iters_per_chunk)
-    return jax.lax.scan(lambda s, it: iteration(s, variant, it), state, its)
+    one = lambda s, it: iteration(s, variant, it)  # noqa: E731
+    if every <= 0:
+        return jax.lax.scan(one, state, its)
+    full = iters_per_chunk // every * every
+
+    def block(s, block_its):
+        return jax.lax.scan(one, between(s), block_its)
+
+    parts = []
+    if full:
+        state, ms = jax.lax.scan(block, state, its[:full].reshape(-1, every))
+        parts.append(jax.tree.map(lambda m: m.reshape((full,) + m.shape[2:]), ms))
+    if full < iters_per_chunk:
+        state, ms = block(state, its[full:])
+        parts.append(ms)
+    return state, jax.tree.map(lambda *m: jnp.concatenate(m), *parts)
 
 
 def when_learning(learning, learn, state, zero_metrics):

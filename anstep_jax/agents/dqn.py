@@ -27,12 +27,14 @@ from anstep_jax import targets as targets_lib
 from anstep_jax.agents.common import (
     COMPACT_REPLAY_HELP,
     LEARN_GATES,
+    RESET_EVERY_HELP,
     TargetParams,
     Trainer,
     chunk_metrics,
     learn_if,
     linear_schedule,
     n_distribution,
+    refresh_env_starts,
     resolve_learn_gate,  # noqa: F401  (dqn.resolve_learn_gate: the gate --learn-gate auto picks)
     scan_iterations,
     strong_types,
@@ -78,11 +80,14 @@ class DQNConfig(RunConfig):
     eval_every: int = _f(25_000, "environment steps between greedy evaluations")
     steps: int = _f(500_000, "environment steps per seed")
     compact_replay: bool = _f(False, COMPACT_REPLAY_HELP)
+    reset_every: int = _f(0, RESET_EVERY_HELP)
 
     def validate(self) -> None:
         super().validate()
         envs_lib.check_env_name(self.env, discrete=True)
         validate_replay(self)
+        if self.reset_every < 0:
+            raise ConfigError(f"--reset-every must be >= 0, got {self.reset_every}")
         if not self.lr > 0:
             raise ConfigError(f"--lr must be > 0, got {self.lr}")
         if self.learning_starts < 0:
@@ -153,7 +158,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
     """Build the DQN trainer for ``config``.  ``window`` (default ``config.window``) lets several
     variants with different n share one program (the largest n sets it)."""
     config.validate()
-    env = envs_lib.make_env(config.env)
+    env = envs_lib.make_env(config.env, reset_pool=config.reset_every > 0)
     q_net = networks.make_q_network(env, config.network, config.conv_impl)
     window = int(window or config.window)
     num_envs, num_actions = config.num_envs, env.num_actions
@@ -308,7 +313,8 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
         return state, jnp.stack([m[k] for k in _METRICS])
 
     def run_chunk(state: DQNState, variant: TargetParams, chunk):
-        state, ms = scan_iterations(stacked_iteration, state, variant, chunk, iters_per_chunk)
+        state, ms = scan_iterations(stacked_iteration, state, variant, chunk, iters_per_chunk,
+                                    config.reset_every, refresh_env_starts(env, num_envs))
         m = {k: ms[:, i] for i, k in enumerate(_METRICS)}
         key, k_eval = jax.random.split(state.key)
         state = state.replace(key=key)

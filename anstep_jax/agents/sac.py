@@ -44,10 +44,12 @@ from anstep_jax import networks
 from anstep_jax import targets as targets_lib
 from anstep_jax.agents.common import (
     COMPACT_REPLAY_HELP,
+    RESET_EVERY_HELP,
     TargetParams,
     Trainer,
     chunk_metrics,
     n_distribution,
+    refresh_env_starts,
     scan_iterations,
     strong_types,
     target_params,
@@ -111,9 +113,7 @@ class SACConfig(RunConfig):
                              "last chunk adds a sequential evaluation of the final policy; needs "
                              "eval_every >= num_envs * episode length")
     steps: int = _f(300_000, "environment steps per seed")
-    reset_every: int = _f(0, "brax tasks: 0 computes a fresh reset inside every env step (under "
-                          "vmap, for every env); K > 0 draws each env's next initial state every K "
-                          "steps instead (an episode shorter than K steps may reuse it)")
+    reset_every: int = _f(0, RESET_EVERY_HELP)
     overlap_updates: bool = _f(False, "run each iteration's gradient updates beside its env step "
                                "instead of after it: they learn from the replay and observation "
                                "normaliser up to the previous iteration (acting is unchanged; "
@@ -149,6 +149,8 @@ class SACConfig(RunConfig):
                               f"{self.update_stream}")
         if self.reset_every < 0:
             raise ConfigError(f"--reset-every must be >= 0, got {self.reset_every}")
+        if self.reset_every > 0 and self.store_env_state:
+            raise ConfigError("--store-env-state needs gymnax's own auto-reset: leave --reset-every at 0")
         if self.eval_lockstep:
             episode = (self.episode_length if self.env in envs_lib.BRAX_ENVS
                        else envs_lib.make_env(self.env).max_episode_steps)
@@ -318,7 +320,7 @@ def make_env_for(config: SACConfig) -> envs_lib.Env:
         env = envs_lib.make_env(config.env, episode_length=config.episode_length,
                                 reset_pool=config.reset_every > 0)
     else:
-        env = envs_lib.make_env(config.env)
+        env = envs_lib.make_env(config.env, reset_pool=config.reset_every > 0)
     if env.discrete:
         raise ConfigError(f"env {config.env!r} has discrete actions; SAC needs a continuous env")
     return env
@@ -664,11 +666,6 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
         else:
             train_keys = jax.random.split(k_env, num_envs)
             env_state, st = jax.vmap(env.step)(train_keys, state.env_state, to_env_action(action))
-        if env.refresh_starts is not None:  # pooled resets: the reset physics every K-th step only
-            keys = jax.random.split(jax.random.fold_in(k_env, 1), num_envs)
-            env_state = jax.lax.cond(it % config.reset_every == 0,
-                                     lambda s: jax.vmap(env.refresh_starts)(keys, s),
-                                     lambda s: s, env_state)
         transition = dict(
             obs=state.obs.astype(jnp.float32), next_obs=st.final_obs.astype(jnp.float32),
             action=action, reward=st.reward, terminated=st.terminated, truncated=st.truncated,
@@ -717,7 +714,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
             key, k_lock = jax.random.split(state.key)
             state = state.replace(key=key, lockstep=start_lockstep(
                 k_lock, state.params, state.obs_norm, state.env_steps))
-        state, m = scan_iterations(iteration, state, variant, chunk, iters_per_chunk)
+        state, m = scan_iterations(iteration, state, variant, chunk, iters_per_chunk,
+                                   config.reset_every, refresh_env_starts(env, num_envs))
         key, k_eval = jax.random.split(state.key)
         state = state.replace(key=key)
         if lockstep:
