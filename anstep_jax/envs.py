@@ -215,8 +215,9 @@ def _gymnax_env(name: str, reset_pool: bool = False) -> Env:
     every step and selects it where the episode ended (under ``vmap``, for every env on every step).
     ``reset_pool=True``: each env keeps the first observation and state of its next episode, drawn
     by ``Env.refresh_starts`` (which the agent calls every K steps); ``step`` runs gymnax's
-    ``step_env`` and its time limit and only swaps the kept start in.  Steps that end no episode
-    are gymnax's to the bit (the same key split; ``tests/test_envs.py``).  An env whose episode
+    ``step_env`` and its time limit and only swaps the kept start in.  Every transition is
+    gymnax's (the same key split; ``tests/test_envs.py``: bit for bit on MinAtar, to float32
+    rounding on CartPole, where XLA may fuse the two programs differently).  An env whose episode
     ends twice between two refreshes starts the second from the same state as the first.
     """
     import gymnax

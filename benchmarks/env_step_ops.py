@@ -74,6 +74,19 @@ def batched_step(env: envs.Env, num_envs: int):
     return jax.jit(step)
 
 
+def measure(env: envs.Env, num_envs: int, repeats: int) -> tuple[str, dict[str, int], float]:
+    """``(optimized HLO, count_ops of it, ms per batched step)`` of ``env``'s ``num_envs``-env step."""
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), num_envs))[1]
+    step = batched_step(env, num_envs)
+    hlo = step.lower(jax.random.PRNGKey(1), states).compile().as_text()
+    jax.block_until_ready(step(jax.random.PRNGKey(1), states))
+    start = time.perf_counter()
+    for i in range(repeats):
+        out = step(jax.random.PRNGKey(i), states)
+    jax.block_until_ready(out)
+    return hlo, count_ops(hlo), (time.perf_counter() - start) / repeats * 1e3
+
+
 def env_file(name: str) -> str:
     """Basename of the source file of gymnax env ``name``'s class (where its step is written)."""
     return Path(inspect.getfile(type(gymnax.make(name)[0]))).name
@@ -87,6 +100,9 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=50)
     p.add_argument("--by-function", type=int, default=0, metavar="K",
                    help="also list each env's K functions that trace the most fusions")
+    p.add_argument("--reset-pool", action="store_true",
+                   help="also count and time each env with pooled resets (make_env(..., "
+                   "reset_pool=True): the step without the fresh reset), on the row below")
     args = p.parse_args(argv)
     names = [n.strip() for n in args.envs.split(",") if n.strip()]
     for name in names:
@@ -98,22 +114,15 @@ def main(argv=None):
     print("|---|" + "---|" * (len(OPS) + 1))
     by_function = {}
     for name in names:
-        env = envs.make_env(name)
-        states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), args.num_envs))[1]
-        step = batched_step(env, args.num_envs)
-        hlo = step.lower(jax.random.PRNGKey(1), states).compile().as_text()
-        counts = count_ops(hlo)
-        jax.block_until_ready(step(jax.random.PRNGKey(1), states))
-        start = time.perf_counter()
-        for i in range(args.repeats):
-            out = step(jax.random.PRNGKey(i), states)
-        jax.block_until_ready(out)
-        ms = (time.perf_counter() - start) / args.repeats * 1e3
-        print(f"| {name} | " + " | ".join(str(counts[k]) for k in OPS) + f" | {ms:.2f} |",
-              flush=True)
-        if args.by_function:
-            by = fusions_by_function(hlo, env_file(name))
-            by_function[name] = ", ".join(f"{fn} {n}" for fn, n in by.most_common(args.by_function))
+        for pooled in (False, True) if args.reset_pool else (False,):
+            label = name + (" (pooled reset)" if pooled else "")
+            env = envs.make_env(name, reset_pool=True) if pooled else envs.make_env(name)
+            hlo, counts, ms = measure(env, args.num_envs, args.repeats)
+            print(f"| {label} | " + " | ".join(str(counts[k]) for k in OPS) + f" | {ms:.2f} |",
+                  flush=True)
+            if args.by_function:
+                by = fusions_by_function(hlo, env_file(name))
+                by_function[label] = ", ".join(f"{fn} {n}" for fn, n in by.most_common(args.by_function))
     for name, line in by_function.items():
         print(f"{name} fusions by function: {line}")
 

@@ -22,6 +22,9 @@
 #   profile_sac   ~200 s  issue 5: the same trace for SAC n = 1, 1 seed (50-step episodes so a
 #                         lockstep chunk is 50 iterations; the cost per iteration is unchanged;
 #                         session 10's try at 100 iterations ran past 165 s)
+#   pooled_reset_minatar ~130 s the 24-row Freeway program with gymnax's auto-reset (reset_every 0:
+#                         reset_env traced into every step) and pooled resets (16: a fresh start
+#                         drawn every 16 iterations); transitions are gymnax's either way (tests/test_envs.py)
 #   compact_minatar ~120 s the 24-row Breakout program with --compact-replay off and on (no
 #                         per-step next_obs in replay; bit-identical training in the CPU tests, tests/test_dqn.py)
 #   compact_sac   ~300 s  the same A/B for the 16-row halfcheetah program (sac_halfcheetah_8seeds.yaml:
@@ -37,7 +40,7 @@ part() {  # part NAME ESTIMATE_S COMMAND...: run COMMAND with T (seconds it may 
   if [ "$(left)" -lt "$need" ]; then echo "== $name skipped: needs ~${need} s, $(left) s left"; return; fi
   echo "== $name ($(left) s left)"; T=$(( $(left) - 5 )) "$@"
 }
-ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac"
+ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar"
 for p in ${PARTS:-$ALL}; do  # every name checked before anything runs
   case " $ALL " in *" $p "*) ;; *) echo "unknown part $p (parts: $ALL)"; exit 2 ;; esac
 done
@@ -54,6 +57,7 @@ for p in ${PARTS:-$ALL}; do
     minatar_cb) part $p 100 bash -c '. benchmarks/xla_flags.sh; for s in default cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_minatar.py --values matmul --chunk-steps 50000 --chunks 2 --out $OUT/minatar_$s > $OUT/minatar_$s.log 2>&1; echo "  $s rc=$?"; tail -n 3 $OUT/minatar_$s.log; done' ;;
     profile_sac) part $p 200 bash -c 'timeout $T python benchmarks/profile_program.py --config experiments/configs/sac_halfcheetah.yaml --only n=1 --set seeds=1 --set episode_length=50 --chunk-steps 6400 --out $OUT/profile_sac > $OUT/profile_sac.log 2>&1; echo "  rc=$?"; head -n 12 $OUT/profile_sac.log' ;;
     compact_minatar) part $p 120 bash -c 'timeout $T python benchmarks/bench_minatar.py --field compact_replay --values false,true --chunk-steps 50000 --chunks 2 --out $OUT/compact_minatar > $OUT/compact_minatar.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/compact_minatar.log' ;;
+    pooled_reset_minatar) part $p 130 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/minatar_freeway.yaml --field reset_every --values 0,16 --chunk-steps 50000 --chunks 2 --out $OUT/pooled_reset_minatar > $OUT/pooled_reset_minatar.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/pooled_reset_minatar.log' ;;
     compact_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --field compact_replay --values false,true --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/compact_sac > $OUT/compact_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/compact_sac.log' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
   esac

@@ -225,3 +225,62 @@ def test_compact_replay_checkpoint_resumes_bit_exact(tmp_path):
     assert json.loads((tmp_path / "cut" / "summary.json").read_text())["status"] == "complete"
     assert rows(tmp_path / "ref") == rows(tmp_path / "cut")
     assert len(rows(tmp_path / "ref")) == 3
+
+
+@pytest.mark.parametrize("iters, every", [(12, 4), (10, 4), (3, 4), (8, 1)])
+def test_scan_iterations_runs_between_before_every_kth_iteration(iters, every):
+    """``between`` runs at the chunk's start and before every ``every``-th iteration of it (a
+    shorter last block when ``every`` does not divide the chunk); the iterations and their
+    metrics come in order, with the global index."""
+    from flax import struct
+
+    from anstep_jax.agents.common import scan_iterations
+
+    @struct.dataclass
+    class S:
+        log: jax.Array  # per iteration: how many times ``between`` has run before it
+        calls: jax.Array
+
+    def iteration(s, variant, it):
+        return s.replace(log=s.log.at[it % iters].set(s.calls)), it
+
+    chunk = 2
+    s, its = jax.jit(lambda s: scan_iterations(
+        iteration, s, None, chunk, iters, every, lambda s: s.replace(calls=s.calls + 1)))(
+            S(log=jnp.zeros(iters, jnp.int32), calls=jnp.int32(0)))
+    np.testing.assert_array_equal(np.asarray(its), chunk * iters + np.arange(iters))
+    np.testing.assert_array_equal(np.asarray(s.log), 1 + np.arange(iters) // every)
+
+
+def _episode_starts(config):
+    """Per lane, the replayed observations that begin an episode (after the lane's first)."""
+    trainer = dqn.make_trainer(config)
+    state, _ = jax.jit(trainer.train)(jax.random.PRNGKey(2), trainer.variant)
+    data = jax.tree.map(np.asarray, state.buffer.data)
+    ended = data["terminated"] | data["truncated"]  # [lanes, slots], in time order (no wrap)
+    return [data["obs"][lane, 1:][ended[lane, :-1]] for lane in range(ended.shape[0])]
+
+
+def test_reset_every_draws_fresh_starts_and_adds_no_conditional():
+    """DQN with ``--reset-every 4`` on CartPole (random-policy episodes last longer than 4 steps):
+    every episode in replay starts from its own fresh state, as with gymnax's auto-reset; with
+    the refresh only at chunk starts (K larger than the chunk), a lane's episodes within a chunk
+    reuse one start. The refresh is a block boundary of the scan, not a conditional."""
+    base = dqn.DQNConfig(steps=600, eval_every=600, num_envs=2, buffer_size=600, batch_size=8,
+                         learning_starts=1000, eval_episodes=1, epsilon_start=1.0, epsilon_end=1.0)
+    for every, all_distinct in ((4, True), (1000, False)):
+        starts = _episode_starts(dataclasses.replace(base, reset_every=every))
+        for lane in starts:
+            assert len(lane) >= 5
+            assert (len({tuple(s) for s in lane}) == len(lane)) == all_distinct
+    conds = {}
+    for every in (0, 4):
+        trainer = dqn.make_trainer(dataclasses.replace(base, reset_every=every))
+        state = trainer.init(jax.random.PRNGKey(0), trainer.variant)
+        conds[every] = _count_conds(jax.make_jaxpr(trainer.run_chunk)(state, trainer.variant, 0).jaxpr)
+    assert conds[4] == conds[0]
+
+
+def test_negative_reset_every_is_rejected_before_compiling():
+    with pytest.raises(ConfigError, match="--reset-every must be >= 0, got -1"):
+        dqn.make_trainer(dqn.DQNConfig(reset_every=-1))
