@@ -53,6 +53,7 @@ def tiny_config(**kw):
         (dict(update_stream=1), "needs --overlap-updates"),
         (dict(target="retrace", soft_nstep=True), "soft-nstep is for the nstep and adaptive"),
         (dict(update_stream=-1, overlap_updates=True), "update-stream must be >= 0"),
+        (dict(reset_every=4, store_env_state=True), "store-env-state needs gymnax's own auto-reset"),
     ],
 )
 def test_config_errors(kw, match):
@@ -474,3 +475,20 @@ def test_compact_replay_trains_identically(target, overlap):
     for x, y in zip(jax.tree.leaves((p_stored, m_stored)), jax.tree.leaves((p_compact, m_compact)),
                     strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_pooled_resets_on_pendulum_train_and_add_no_conditional():
+    """``--reset-every`` on a gymnax env (Pendulum): the run trains to finite metrics, and the
+    refresh is a boundary between scan blocks, so the chunk has no more conditionals than with
+    gymnax's own auto-reset."""
+    from test_dqn import _count_conds
+
+    conds = {}
+    for every in (0, 5):
+        trainer = sac.make_trainer(tiny_config(reset_every=every))
+        state = trainer.init(jax.random.PRNGKey(0), trainer.variant)
+        conds[every] = _count_conds(jax.make_jaxpr(trainer.run_chunk)(state, trainer.variant, 0).jaxpr)
+        if every:
+            _, m = jax.jit(trainer.train)(jax.random.PRNGKey(1), trainer.variant)
+            assert np.isfinite(np.asarray(m["eval_return"])).all()
+    assert conds[5] == conds[0]
