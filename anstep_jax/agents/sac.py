@@ -52,7 +52,6 @@ from anstep_jax.agents.common import (
     refresh_env_starts,
     scan_iterations,
     strong_types,
-    target_params,
     validate_replay,
     when_learning,
     when_learning_select,
@@ -737,15 +736,7 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
                              state.update_count, variant))
         return state, metrics
 
-    trainer = Trainer(
-        config=config,
-        init=init,
-        run_chunk=run_chunk,
-        num_chunks=config.num_evals,
-        steps_per_chunk=iters_per_chunk * num_envs,
-        variant=target_params(config, config.buffer_size, config.updates_per_iter),
-        window=window,
-    )
+    trainer = Trainer.of(config, init, run_chunk, window)
     return Learner(trainer=trainer, parts=parts, update=update, iteration=iteration,
                    target_evals=target_evals, learn=learn, update_noise=update_noise,
                    update_from_noise=update_from_noise)

@@ -44,7 +44,6 @@ from anstep_jax.agents.common import (
     linear_schedule,
     n_distribution,
     scan_iterations,
-    target_params,
     tree_select,
     validate_replay,
 )
@@ -355,15 +354,7 @@ def make_trainer(config: TabularConfig, window: int | None = None) -> Trainer:
                                     **n_distribution(state.buffer, jax.random.fold_in(k_eval, 1),
                                                      window, state.update_count, variant))
 
-    return Trainer(
-        config=config,
-        init=init,
-        run_chunk=run_chunk,
-        num_chunks=config.num_evals,
-        steps_per_chunk=iters_per_chunk * num_envs,
-        variant=target_params(config, config.buffer_size, config.updates_per_iter),
-        window=window,
-    )
+    return Trainer.of(config, init, run_chunk, window)
 
 
 def make_train(config: TabularConfig):
