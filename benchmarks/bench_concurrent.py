@@ -63,9 +63,9 @@ def _run_phase(chunk_fn, state, batch, chunk_index: int, last_s: float, end: flo
 def worker(a) -> int:
     """One config: compile, report ready, follow the shared schedule, write its times."""
     sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bench_minatar
     import jax
 
-    import bench_minatar
     from anstep_jax.config import load_file
 
     spec = load_file(a.config)
@@ -127,6 +127,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT / "experiments"))
     sys.path.insert(0, str(ROOT))
     import sweep
+
     from anstep_jax.config import ConfigError, load_file
 
     try:
