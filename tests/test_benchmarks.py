@@ -180,3 +180,21 @@ def test_env_step_ops_runs_on_a_small_env_and_attributes_every_fusion(capsys):
               for i in instrs)
     assert sum(by.values()) == top > 0
     assert set(by) - {"(elsewhere)"}, "no fusion was traced to cartpole.py"
+
+
+def test_bench_concurrent_checks_every_config_before_starting_a_process(tmp_path, capsys):
+    bench = load("bench_concurrent")
+    cfg = str(ROOT / "experiments" / "configs" / "minatar_breakout.yaml")
+    assert bench.main(["--configs", cfg, "--out", str(tmp_path / "one")]) == 2
+    assert "at least two" in capsys.readouterr().err
+    assert bench.main(["--configs", f"{cfg},{tmp_path / 'missing.yaml'}", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bench_concurrent: error:") and "\n" not in err
+    assert not (tmp_path / "bad").exists()  # nothing written, no worker started
+
+
+def test_bench_concurrent_rates_count_only_timed_chunks():
+    bench = load("bench_concurrent")
+    r = dict(rows=24, chunk_steps=50_000, alone_s=[2.0, 2.0], together_s=[])
+    assert bench._rate(r, "alone_s") == 24 * 50_000 / 2.0
+    assert bench._rate(r, "together_s") != bench._rate(r, "together_s")  # nan: no chunk fitted
