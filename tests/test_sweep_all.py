@@ -1,0 +1,68 @@
+"""experiments/sweep_all.py: several sweep files in one command, checked before any runs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load():
+    sys.path.insert(0, str(ROOT / "experiments"))
+    spec = importlib.util.spec_from_file_location("sweep_all", ROOT / "experiments" / "sweep_all.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+sweep_all = load()
+
+TINY = ("agent: tabular\nconfig: {steps: 400, seeds: 2, num_envs: 2, buffer_size: 400, learning_starts: 100,\n"
+        "         eval_every: 200, angle_bins: 5, velocity_bins: 5, num_actions: 3, checkpoint_every: 0}\n"
+        "variants:\n  - {label: adaptive, target: adaptive, n_max: 4, decay: 0.5}\n"
+        "  - {label: n=%d, target: nstep, n: %d}\n")
+
+
+def files(tmp_path, *ns):
+    out = []
+    for n in ns:
+        p = tmp_path / f"tiny_n{n}.yaml"
+        p.write_text(TINY % (n, n))
+        out.append(str(p))
+    return out
+
+
+def test_runs_every_file_into_its_own_directory_two_at_once(tmp_path, capsys):
+    specs = files(tmp_path, 1, 3)
+    assert sweep_all.main(specs + ["--out", str(tmp_path / "all"), "--jobs", "2"]) == 0
+    for n in (1, 3):
+        summary = json.loads((tmp_path / "all" / f"tiny_n{n}" / "summary.json").read_text())
+        assert sorted(summary["final_return_by_variant"]) == sorted(["adaptive", f"n={n}"])
+        assert (tmp_path / "all" / f"tiny_n{n}.log").read_text().strip()
+    out = capsys.readouterr().out
+    assert "| tiny_n1.yaml | 0 |" in out and "| tiny_n3.yaml | 0 |" in out
+    # A second command over the same directory refuses before starting anything ...
+    assert sweep_all.main(specs + ["--out", str(tmp_path / "all")]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    # ... and --steps and --set reach every file, one after another by default.
+    argv = ["--out", str(tmp_path / "all"), "--steps", "600", "--set", "alpha=0.2", "--overwrite"]
+    assert sweep_all.main(specs + argv) == 0
+    for n in (1, 3):
+        cfg = json.loads((tmp_path / "all" / f"tiny_n{n}" / "config.json").read_text())["config"]
+        assert (cfg["steps"], cfg["alpha"]) == (600, 0.2)
+
+
+def test_a_bad_file_anywhere_stops_the_command_before_any_run(tmp_path, capsys):
+    good = files(tmp_path, 1)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(TINY.replace("num_envs: 2", "num_envs: -2") % (2, 2))
+    out = tmp_path / "all"
+    for argv in ([*good, str(bad)], [*good, str(tmp_path / "missing.yaml")], [*good, *good],
+                 [*good, "--set", "no_such_field=1"], [*good, "--jobs", "0"]):
+        assert sweep_all.main(argv + ["--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("sweep_all: error:"), err
+    assert not out.exists()
