@@ -24,7 +24,12 @@ the real run pays between evaluations).  Reported: env steps/s over all rows, an
 ``index_barrier`` is not a config field: ``off`` builds the program with ``buffer._take`` as it
 was before session 10 (no ``optimization_barrier`` on the read index), the baseline of that fix.
 Nor is ``seaquest_gather``: ``on`` traces Seaquest with ``envs.SEAQUEST_GATHER`` set (the
-scatter-free entity buffers, bit-identical results), ``off`` with gymnax's own helpers.
+scatter-free entity buffers, bit-identical results), ``off`` with gymnax's own helpers. Nor is
+``matmul_precision`` (``default``, ``high``, ``highest``): the program is traced under
+``jax.default_matmul_precision``, what ``JAX_DEFAULT_MATMUL_PRECISION`` sets for a whole process
+(on TF32 GPUs ``default`` may use TF32 for float32 matmuls and convs; ``highest`` does not).
+
+    python benchmarks/bench_minatar.py --field matmul_precision --values default,highest --out DIR
 """
 
 from __future__ import annotations
@@ -97,9 +102,16 @@ def _seaquest_setting(value: str):
         envs_lib.SEAQUEST_GATHER = saved
 
 
-# Settings that are not config fields: each takes the values on and off and is applied while the
-# program is traced.
-CODE_SETTINGS = {"index_barrier": _barrier_setting, "seaquest_gather": _seaquest_setting}
+def _precision_setting(value: str):
+    """float32 matmuls and convs traced at ``jax.default_matmul_precision(value)``: on GPUs with
+    TF32 ``default`` may use it, ``highest`` does not (``JAX_DEFAULT_MATMUL_PRECISION`` per program)."""
+    return jax.default_matmul_precision(value)
+
+
+# Settings that are not config fields, each applied while the program is traced: (values, setting).
+CODE_SETTINGS = {"index_barrier": (("on", "off"), _barrier_setting),
+                 "seaquest_gather": (("on", "off"), _seaquest_setting),
+                 "matmul_precision": (("default", "high", "highest"), _precision_setting)}
 
 
 def main(argv=None) -> int:
@@ -118,8 +130,9 @@ def main(argv=None) -> int:
         code_setting = a.field in CODE_SETTINGS
         if code_setting:
             values = a.values.split(",")
-            if not set(values) <= {"on", "off"}:
-                raise ConfigError(f"--values {a.values!r}: {a.field} takes on and off")
+            allowed = CODE_SETTINGS[a.field][0]
+            if not set(values) <= set(allowed):
+                raise ConfigError(f"--values {a.values!r}: {a.field} takes {' and '.join(allowed)}")
         else:
             values = [sweep.parse_value(v, f"--values {v!r}") for v in a.values.split(",")]
         chunk_steps = min(a.chunk_steps, 2_000) if a.quick else a.chunk_steps
@@ -134,7 +147,7 @@ def main(argv=None) -> int:
     programs, first_s = {}, {}
     for v in values:
         t = time.perf_counter()
-        with CODE_SETTINGS[a.field](str(v)) if code_setting else contextlib.nullcontext():
+        with CODE_SETTINGS[a.field][1](str(v)) if code_setting else contextlib.nullcontext():
             chunk_fn, state, batch, rows, spc = build_program(spec, common if code_setting else {**common, a.field: v})
             state, _ = chunk_fn(state, batch, 0)  # traced and compiled here, under the setting
         jax.block_until_ready(state)

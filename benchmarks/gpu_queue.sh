@@ -34,6 +34,9 @@
 #   concurrent_minatar ~240 s issue 8: the five 24-row MinAtar programs each alone, then all five
 #                         processes at once on the GPU (benchmarks/bench_concurrent.py)
 #   pooled_reset_games ~400 s the pooled_reset_minatar A/B on Breakout, Seaquest, SpaceInvaders, Asterix
+#   precision_minatar ~110 s the 24-row Breakout program traced at matmul precision default (TF32 may
+#                         be used) and highest (JAX_DEFAULT_MATMUL_PRECISION=highest), side by side
+#   precision_sac ~300 s  the same for the 16-row halfcheetah program, one timed 128k-step chunk each
 # (Session 9 ran dqn_cartpole, base and dqn_breakout; overlap aborted in XLA's compiler with the
 # stream annotation, which is now opt-in: --update-stream.)
 # PARTS="overlap base" picks and orders them.
@@ -45,7 +48,7 @@ part() {  # part NAME ESTIMATE_S COMMAND...: run COMMAND with T (seconds it may 
   if [ "$(left)" -lt "$need" ]; then echo "== $name skipped: needs ~${need} s, $(left) s left"; return; fi
   echo "== $name ($(left) s left)"; T=$(( $(left) - 5 )) "$@"
 }
-ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games"
+ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac"
 for p in ${PARTS:-$ALL}; do  # every name checked before anything runs
   case " $ALL " in *" $p "*) ;; *) echo "unknown part $p (parts: $ALL)"; exit 2 ;; esac
 done
@@ -67,6 +70,8 @@ for p in ${PARTS:-$ALL}; do
     overlap_floor) part $p 340 bash -c 'SETTINGS=none ORDER=floor,overlap,ours TAG=_floor T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
     concurrent_minatar) part $p 240 bash -c 'timeout $T python benchmarks/bench_concurrent.py --alone-s 20 --together-s 50 --out $OUT/concurrent_minatar > $OUT/concurrent_minatar.log 2>&1; echo "  rc=$?"; tail -n 9 $OUT/concurrent_minatar.log' ;;
     pooled_reset_games) part $p 400 bash -c 'for g in breakout asterix spaceinvaders seaquest; do timeout $(( T / 4 )) python benchmarks/bench_minatar.py --config experiments/configs/minatar_$g.yaml --field reset_every --values 0,16 --chunk-steps 50000 --chunks 2 --out $OUT/pooled_reset_$g > $OUT/pooled_reset_$g.log 2>&1; echo "  $g rc=$?"; tail -n 4 $OUT/pooled_reset_$g.log; done' ;;
+    precision_minatar) part $p 110 bash -c 'timeout $T python benchmarks/bench_minatar.py --field matmul_precision --values default,highest --chunk-steps 50000 --chunks 2 --out $OUT/precision_minatar > $OUT/precision_minatar.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_minatar.log' ;;
+    precision_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --field matmul_precision --values default,highest --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/precision_sac > $OUT/precision_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_sac.log' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
   esac
 done

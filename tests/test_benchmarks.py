@@ -198,3 +198,16 @@ def test_bench_concurrent_rates_count_only_timed_chunks():
     r = dict(rows=24, chunk_steps=50_000, alone_s=[2.0, 2.0], together_s=[])
     assert bench._rate(r, "alone_s") == 24 * 50_000 / 2.0
     assert bench._rate(r, "together_s") != bench._rate(r, "together_s")  # nan: no chunk fitted
+
+
+def test_bench_minatar_matmul_precision_setting_reaches_the_traced_program(tmp_path, capsys):
+    bench = load("bench_minatar")
+    values, setting = bench.CODE_SETTINGS["matmul_precision"]
+    x = bench.jnp.ones((4, 4))
+    texts = {}
+    for v in ("default", "highest"):
+        with setting(v):
+            texts[v] = bench.jax.jit(lambda a: a @ a).lower(x).as_text()
+    assert "HIGHEST" in texts["highest"] and "HIGHEST" not in texts["default"]
+    assert bench.main(["--field", "matmul_precision", "--values", "default,tf32", "--out", str(tmp_path / "n")]) == 2
+    assert "matmul_precision takes default and high and highest" in capsys.readouterr().err
