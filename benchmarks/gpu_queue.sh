@@ -33,7 +33,8 @@
 #                         process (the 0.9-of-floor goal as a ratio of one run)
 #   concurrent_minatar ~240 s issue 8: the five 24-row MinAtar programs each alone, then all five
 #                         processes at once on the GPU (benchmarks/bench_concurrent.py)
-#   pooled_reset_games ~400 s the pooled_reset_minatar A/B on Breakout, Seaquest, SpaceInvaders, Asterix
+#   pooled_reset_games ~100-400 s the pooled_reset_minatar A/B on Breakout, Asterix, SpaceInvaders,
+#                         Seaquest, each game while 95 s are left (up to 130 s each)
 #   precision_minatar ~110 s the 24-row Breakout program traced at matmul precision default (TF32 may
 #                         be used) and highest (JAX_DEFAULT_MATMUL_PRECISION=highest), side by side
 #   precision_sac ~300 s  the same for the 16-row halfcheetah program, one timed 128k-step chunk each
@@ -69,7 +70,7 @@ for p in ${PARTS:-$ALL}; do
     compact_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --field compact_replay --values false,true --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/compact_sac > $OUT/compact_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/compact_sac.log' ;;
     overlap_floor) part $p 340 bash -c 'SETTINGS=none ORDER=floor,overlap,ours TAG=_floor T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
     concurrent_minatar) part $p 240 bash -c 'timeout $T python benchmarks/bench_concurrent.py --alone-s 20 --together-s 50 --out $OUT/concurrent_minatar > $OUT/concurrent_minatar.log 2>&1; echo "  rc=$?"; tail -n 9 $OUT/concurrent_minatar.log' ;;
-    pooled_reset_games) part $p 400 bash -c 'for g in breakout asterix spaceinvaders seaquest; do timeout $(( T / 4 )) python benchmarks/bench_minatar.py --config experiments/configs/minatar_$g.yaml --field reset_every --values 0,16 --chunk-steps 50000 --chunks 2 --out $OUT/pooled_reset_$g > $OUT/pooled_reset_$g.log 2>&1; echo "  $g rc=$?"; tail -n 4 $OUT/pooled_reset_$g.log; done' ;;
+    pooled_reset_games) part $p 100 bash -c 'E=$(( $(date +%s) + T )); for g in breakout asterix spaceinvaders seaquest; do L=$(( E - $(date +%s) )); [ $L -lt 95 ] && { echo "  $g skipped: $L s left"; continue; }; timeout $(( L < 130 ? L : 130 )) python benchmarks/bench_minatar.py --config experiments/configs/minatar_$g.yaml --field reset_every --values 0,16 --chunk-steps 50000 --chunks 2 --out $OUT/pooled_reset_$g > $OUT/pooled_reset_$g.log 2>&1; echo "  $g rc=$?"; tail -n 4 $OUT/pooled_reset_$g.log; done' ;;
     precision_minatar) part $p 110 bash -c 'timeout $T python benchmarks/bench_minatar.py --field matmul_precision --values default,highest --chunk-steps 50000 --chunks 2 --out $OUT/precision_minatar > $OUT/precision_minatar.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_minatar.log' ;;
     precision_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --field matmul_precision --values default,highest --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/precision_sac > $OUT/precision_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_sac.log' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
