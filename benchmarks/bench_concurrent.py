@@ -13,13 +13,19 @@ untimed chunk, and waits for the others.  Then, on one shared clock:
 2. all run together for ``--together-s`` seconds.
 
 A worker starts a chunk only if its last chunk's time still fits the phase, so the alone slots do
-not overlap.  Reported per config: env steps/s over all rows alone and together, and for the
+not overlap; the phases are lengthened where the slowest program's chunk would not fit twice.  Reported per config: env steps/s over all rows alone and together, and for the
 whole comparison (``--full-steps`` per row) the wall time one after another (the sum of each
 alone) against together.  The together figure is an upper bound: it assumes every program keeps
 its all-together rate to its end, though the rest speed up as the shorter ones finish.
 
     python benchmarks/bench_concurrent.py --out DIR                  # the five MinAtar games
     python benchmarks/bench_concurrent.py --out DIR --quick --configs experiments/configs/minatar_breakout.yaml,experiments/configs/minatar_asterix.yaml
+    python benchmarks/bench_concurrent.py --out DIR --configs experiments/configs/sac_hopper.yaml,experiments/configs/sac_walker2d.yaml \
+        --set episode_length=100 --chunk-steps 12800      # SAC: a lockstep chunk is one episode of all envs
+
+For SAC at brax's settings a chunk with its lockstep evaluation is at least one episode of every
+env (128k steps at 128 envs and 1,000-step episodes); ``--set episode_length=100`` keeps the cost
+of an iteration and makes a chunk 100 iterations long.
 
 Set ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` (done here for the workers): each process would
 otherwise reserve 75% of the GPU's memory.
@@ -36,6 +42,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks"), str(ROOT / "experiments")]
 GAMES = ["breakout", "seaquest", "freeway", "spaceinvaders", "asterix"]
 DEFAULT_CONFIGS = ",".join(str(ROOT / "experiments" / "configs" / f"minatar_{g}.yaml") for g in GAMES)
 
@@ -60,17 +67,25 @@ def _run_phase(chunk_fn, state, batch, chunk_index: int, last_s: float, end: flo
     return state, chunk_index, times
 
 
+def _overrides(a) -> dict:
+    """Config fields every program gets: ``--set`` values, then the chunk as the evaluation interval."""
+    from bench_minatar import QUICK
+
+    from anstep_jax.config import parse_sets
+
+    return {**(QUICK if a.quick else {}), **parse_sets(a.set), "eval_every": a.chunk_steps, "steps": a.chunk_steps * 10_000,
+            "out": str(Path(a.out) / "unused")}
+
+
 def worker(a) -> int:
     """One config: compile, report ready, follow the shared schedule, write its times."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     import bench_minatar
     import jax
 
     from anstep_jax.config import load_file
 
     spec = load_file(a.config)
-    common = dict(bench_minatar.QUICK if a.quick else {}, eval_every=a.chunk_steps,
-                  steps=a.chunk_steps * 10_000, out=str(Path(a.out) / "unused"))
+    common = _overrides(a)
     t = time.perf_counter()
     chunk_fn, state, batch, rows, spc = bench_minatar.build_program(spec, common)
     state, _ = chunk_fn(state, batch, 0)
@@ -84,14 +99,15 @@ def worker(a) -> int:
     (sync / f"ready.{a.index}").write_text(str(last_s))
     while not (sync / "t0").exists():
         time.sleep(0.05)
-    t0 = float((sync / "t0").read_text())
-    slot_start = t0 + a.index * a.alone_s
+    plan = json.loads((sync / "t0").read_text())
+    t0, alone_s, together_s = plan["t0"], plan["alone_s"], plan["together_s"]
+    slot_start = t0 + a.index * alone_s
     _wait_until(slot_start)
-    state, c, alone = _run_phase(chunk_fn, state, batch, 2, last_s, slot_start + a.alone_s)
-    together_start = t0 + a.workers * a.alone_s
+    state, c, alone = _run_phase(chunk_fn, state, batch, 2, last_s, slot_start + alone_s)
+    together_start = t0 + a.workers * alone_s
     _wait_until(together_start)
     state, c, together = _run_phase(chunk_fn, state, batch, c, alone[-1] if alone else last_s,
-                                    together_start + a.together_s)
+                                    together_start + together_s)
     dev = jax.devices()[0]
     (sync / f"result.{a.index}.json").write_text(json.dumps(dict(
         config=a.config, device=f"{dev.platform}:{dev.device_kind}", rows=rows, chunk_steps=spc,
@@ -112,6 +128,8 @@ def main(argv=None) -> int:
     ap.add_argument("--together-s", type=float, default=60.0, help="seconds all run together")
     ap.add_argument("--full-steps", type=int, default=5_000_000, help="steps per row of the full run")
     ap.add_argument("--ready-timeout", type=float, default=600.0, help="seconds to wait for every compile")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config field of every program (repeatable), e.g. --set episode_length=100")
     ap.add_argument("--quick", action="store_true", help="tiny sizes for a CPU check")
     ap.add_argument("--out", required=True)
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -124,8 +142,6 @@ def main(argv=None) -> int:
         return worker(a)
 
     configs = [c for c in a.configs.split(",") if c]
-    sys.path.insert(0, str(ROOT / "experiments"))
-    sys.path.insert(0, str(ROOT))
     import sweep
 
     from anstep_jax.config import ConfigError, load_file
@@ -136,8 +152,7 @@ def main(argv=None) -> int:
         if a.chunk_steps <= 0 or a.alone_s <= 0 or a.together_s <= 0:
             raise ConfigError("--chunk-steps, --alone-s and --together-s must be positive")
         for c in configs:  # every config checked before any process compiles
-            sweep.build(load_file(c), dict(eval_every=a.chunk_steps, steps=a.chunk_steps * 10_000,
-                                           out=str(Path(a.out) / "unused")))
+            sweep.build(load_file(c), _overrides(a))
     except ConfigError as e:
         print(f"bench_concurrent: error: {e}", file=sys.stderr)
         return 2
@@ -152,6 +167,7 @@ def main(argv=None) -> int:
         cmd = [sys.executable, __file__, "--worker", "--config", c, "--index", str(i), "--workers",
                str(len(configs)), "--sync", str(sync), "--out", str(out), "--chunk-steps", str(a.chunk_steps),
                "--alone-s", str(a.alone_s), "--together-s", str(a.together_s)] + (["--quick"] if a.quick else [])
+        cmd += [x for kv in a.set for x in ("--set", kv)]
         log = open(out / f"worker{i}.log", "w")
         procs.append(subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT))
     deadline = time.time() + a.ready_timeout
@@ -163,7 +179,14 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 1
         time.sleep(0.2)
-    (sync / "t0").write_text(repr(time.time() + 1.0))
+    # Phases long enough for whole chunks: a slot holds at least two of the slowest program's
+    # chunks, the together phase at least two of them slowed by every program at once.
+    slowest = max(float((sync / f"ready.{i}").read_text()) for i in range(len(configs)))
+    alone_s = max(a.alone_s, 2.2 * slowest)
+    together_s = max(a.together_s, 2.2 * slowest * len(configs))
+    if (alone_s, together_s) != (a.alone_s, a.together_s):
+        print(f"phases lengthened to fit whole chunks: {alone_s:.0f} s alone, {together_s:.0f} s together")
+    (sync / "t0").write_text(json.dumps(dict(t0=time.time() + 1.0, alone_s=alone_s, together_s=together_s)))
     codes = [p.wait() for p in procs]
     if any(codes):
         print(f"bench_concurrent: error: worker exit codes {codes} (logs in {out})", file=sys.stderr)

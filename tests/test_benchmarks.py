@@ -191,6 +191,9 @@ def test_bench_concurrent_checks_every_config_before_starting_a_process(tmp_path
     err = capsys.readouterr().err.strip()
     assert err.startswith("bench_concurrent: error:") and "\n" not in err
     assert not (tmp_path / "bad").exists()  # nothing written, no worker started
+    assert bench.main(["--configs", f"{cfg},{cfg}", "--set", "no_such_field=1", "--out", str(tmp_path / "bad")]) == 2
+    assert "no_such_field" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
 
 
 def test_bench_concurrent_rates_count_only_timed_chunks():
