@@ -38,6 +38,9 @@
 #   precision_minatar ~110 s the 24-row Breakout program traced at matmul precision default (TF32 may
 #                         be used) and highest (JAX_DEFAULT_MATMUL_PRECISION=highest), side by side
 #   precision_sac ~300 s  the same for the 16-row halfcheetah program, one timed 128k-step chunk each
+#   concurrent_sac ~380 s the 48-row hopper, walker2d and ant programs each alone, then all three at
+#                         once (100-step episodes, so a lockstep chunk is 100 iterations; the cost of an
+#                         iteration is brax's setting's)
 # (Session 9 ran dqn_cartpole, base and dqn_breakout; overlap aborted in XLA's compiler with the
 # stream annotation, which is now opt-in: --update-stream.)
 # PARTS="overlap base" picks and orders them.
@@ -49,7 +52,7 @@ part() {  # part NAME ESTIMATE_S COMMAND...: run COMMAND with T (seconds it may 
   if [ "$(left)" -lt "$need" ]; then echo "== $name skipped: needs ~${need} s, $(left) s left"; return; fi
   echo "== $name ($(left) s left)"; T=$(( $(left) - 5 )) "$@"
 }
-ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac"
+ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac concurrent_sac"
 for p in ${PARTS:-$ALL}; do  # every name checked before anything runs
   case " $ALL " in *" $p "*) ;; *) echo "unknown part $p (parts: $ALL)"; exit 2 ;; esac
 done
@@ -69,10 +72,11 @@ for p in ${PARTS:-$ALL}; do
     pooled_reset_minatar) part $p 130 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/minatar_freeway.yaml --field reset_every --values 0,16 --chunk-steps 50000 --chunks 2 --out $OUT/pooled_reset_minatar > $OUT/pooled_reset_minatar.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/pooled_reset_minatar.log' ;;
     compact_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --field compact_replay --values false,true --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/compact_sac > $OUT/compact_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/compact_sac.log' ;;
     overlap_floor) part $p 340 bash -c 'SETTINGS=none ORDER=floor,overlap,ours TAG=_floor T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
-    concurrent_minatar) part $p 240 bash -c 'timeout $T python benchmarks/bench_concurrent.py --alone-s 20 --together-s 50 --out $OUT/concurrent_minatar > $OUT/concurrent_minatar.log 2>&1; echo "  rc=$?"; tail -n 9 $OUT/concurrent_minatar.log' ;;
+    concurrent_minatar) part $p 240 bash -c 'timeout $T python benchmarks/bench_concurrent.py --alone-s 20 --together-s 50 --out $OUT/concurrent_minatar > $OUT/concurrent_minatar.log 2>&1; echo "  rc=$?"; tail -n 9 $OUT/concurrent_minatar.log; rm -rf $OUT/concurrent_minatar/unused' ;;
     pooled_reset_games) part $p 100 bash -c 'E=$(( $(date +%s) + T )); for g in breakout asterix spaceinvaders seaquest; do L=$(( E - $(date +%s) )); [ $L -lt 95 ] && { echo "  $g skipped: $L s left"; continue; }; timeout $(( L < 130 ? L : 130 )) python benchmarks/bench_minatar.py --config experiments/configs/minatar_$g.yaml --field reset_every --values 0,16 --chunk-steps 50000 --chunks 2 --out $OUT/pooled_reset_$g > $OUT/pooled_reset_$g.log 2>&1; echo "  $g rc=$?"; tail -n 4 $OUT/pooled_reset_$g.log; done' ;;
     precision_minatar) part $p 110 bash -c 'timeout $T python benchmarks/bench_minatar.py --field matmul_precision --values default,highest --chunk-steps 50000 --chunks 2 --out $OUT/precision_minatar > $OUT/precision_minatar.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_minatar.log' ;;
     precision_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --field matmul_precision --values default,highest --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/precision_sac > $OUT/precision_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_sac.log' ;;
+    concurrent_sac) part $p 380 bash -c 'timeout $T python benchmarks/bench_concurrent.py --configs experiments/configs/sac_hopper.yaml,experiments/configs/sac_walker2d.yaml,experiments/configs/sac_ant.yaml --set episode_length=100 --chunk-steps 12800 --alone-s 30 --together-s 90 --full-steps 1024000 --ready-timeout 300 --out $OUT/concurrent_sac > $OUT/concurrent_sac.log 2>&1; echo "  rc=$?"; tail -n 8 $OUT/concurrent_sac.log; rm -rf $OUT/concurrent_sac/unused' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
   esac
 done
