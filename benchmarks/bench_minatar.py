@@ -144,10 +144,15 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"bench_minatar: error: {e}", file=sys.stderr)
         return 2
+    # A code setting stays on around every call of its program, not only while it is traced: jit's
+    # cache key holds some settings (matmul precision), and a call outside would retrace the program.
+    def setting(v: str):
+        return CODE_SETTINGS[a.field][1](v) if code_setting else contextlib.nullcontext()
+
     programs, first_s = {}, {}
     for v in values:
         t = time.perf_counter()
-        with CODE_SETTINGS[a.field][1](str(v)) if code_setting else contextlib.nullcontext():
+        with setting(str(v)):
             chunk_fn, state, batch, rows, spc = build_program(spec, common if code_setting else {**common, a.field: v})
             state, _ = chunk_fn(state, batch, 0)  # traced and compiled here, under the setting
         jax.block_until_ready(state)
@@ -158,7 +163,8 @@ def main(argv=None) -> int:
         for k, prog in programs.items():
             chunk_fn, state, batch = prog
             t = time.perf_counter()
-            state, metrics = chunk_fn(state, batch, c)
+            with setting(k):
+                state, metrics = chunk_fn(state, batch, c)
             jax.block_until_ready(metrics)
             times[k].append(time.perf_counter() - t)
             prog[1] = state
@@ -166,7 +172,9 @@ def main(argv=None) -> int:
     for k, ts in times.items():
         med = statistics.median(ts)
         sps = spc * rows / med
+        cache_size = getattr(programs[k][0], "_cache_size", None)  # compiled versions: 1 unless retraced
         results.append(dict(field=a.field, value=k, rows=rows, chunk_steps=spc, chunk_s=[round(t, 3) for t in ts],
+                            compiled_versions=cache_size() if cache_size else None,
                             first_chunk_s=round(first_s[k], 1), sps_all_rows=round(sps, 1),
                             minutes_per_full_game=round(a.full_steps * rows / sps / 60, 1)))
     base = results[0]["sps_all_rows"]

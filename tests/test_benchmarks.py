@@ -63,6 +63,7 @@ def test_bench_minatar_times_each_setting_of_a_field(tmp_path):
     assert [r["value"] for r in rows] == ["4", "8"]
     for r in rows:
         assert r["rows"] == 2 * 3 and r["sps_all_rows"] > 0 and len(r["chunk_s"]) == 1
+        assert r["compiled_versions"] == 1
 
 
 def test_bench_minatar_index_barrier_baseline_is_patched_in_and_out(tmp_path):
@@ -214,3 +215,10 @@ def test_bench_minatar_matmul_precision_setting_reaches_the_traced_program(tmp_p
     assert "HIGHEST" in texts["highest"] and "HIGHEST" not in texts["default"]
     assert bench.main(["--field", "matmul_precision", "--values", "default,tf32", "--out", str(tmp_path / "n")]) == 2
     assert "matmul_precision takes default and high and highest" in capsys.readouterr().err
+    # Each setting's timed chunks run the program compiled under it: jit's cache key holds the
+    # precision, so a timed call outside the setting would compile a second version.
+    cfg = str(ROOT / "experiments" / "configs" / "cartpole.yaml")
+    assert bench.main(["--config", cfg, "--quick", "--field", "matmul_precision", "--values", "default,highest",
+                       "--chunk-steps", "600", "--chunks", "2", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "bench_minatar.json").read_text())["rows"]
+    assert [(r["value"], r["compiled_versions"]) for r in rows] == [("default", 1), ("highest", 1)]
