@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -62,6 +64,10 @@ def plan(files: list[str], out: str, steps, seeds, sets: list[str], resume: bool
     return entries
 
 
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt("SIGTERM")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("specs", nargs="+", help="sweep files (YAML or JSON)")
@@ -87,6 +93,8 @@ def main(argv=None) -> int:
         env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     pending, running, done = list(entries), {}, {}
     t0 = time.time()
+    main_thread = threading.current_thread() is threading.main_thread()  # handlers are set only there
+    previous = signal.signal(signal.SIGTERM, _sigterm) if main_thread else None  # a stop ends runs as Ctrl-C does
     try:
         while pending or running:
             while pending and len(running) < a.jobs:
@@ -103,13 +111,20 @@ def main(argv=None) -> int:
                 print(f"{'finished' if proc.returncode == 0 else 'FAILED'} {Path(f).name} "
                       f"rc={proc.returncode} in {done[f][1]:.0f} s", flush=True)
             time.sleep(0.5)
-    except KeyboardInterrupt:
-        # The children got the same SIGINT: each saves what it has and exits; wait for them.
+    except KeyboardInterrupt as e:
+        # Ctrl-C reached the children too (one process group); a SIGTERM reached only this
+        # process, so pass it on. Each child saves what it has and exits; wait for them.
+        if str(e) == "SIGTERM":
+            for proc in running:
+                proc.send_signal(signal.SIGTERM)
         for proc, (f, _, log, start) in running.items():
             proc.wait()
             log.close()
             done[f] = (proc.returncode, time.time() - start)
         print("sweep_all: interrupted; runs that saved a checkpoint continue with --resume", file=sys.stderr)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
     print("| file | rc | wall s |\n|---|---|---|")
     for f, _, _ in entries:
         rc, wall = done.get(f, ("not started", 0.0))

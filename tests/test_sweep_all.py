@@ -66,3 +66,23 @@ def test_a_bad_file_anywhere_stops_the_command_before_any_run(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("sweep_all: error:"), err
     assert not out.exists()
+
+
+def test_sigterm_stops_every_running_file_as_an_interrupted_run(tmp_path):
+    import signal
+    import subprocess
+    import time
+
+    spec = tmp_path / "long.yaml"
+    spec.write_text((TINY % (1, 1)).replace("steps: 400", "steps: 4000000"))
+    out = tmp_path / "all"
+    proc = subprocess.Popen([sys.executable, str(ROOT / "experiments" / "sweep_all.py"), str(spec),
+                             "--out", str(out)], cwd=ROOT)
+    metrics = out / "long" / "metrics.csv"
+    deadline = time.time() + 120
+    while not (metrics.exists() and len(metrics.read_text().splitlines()) > 2) and time.time() < deadline:
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)  # to the parent only, as a scheduler would
+    assert proc.wait(timeout=120) == 1
+    summary = json.loads((out / "long" / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
