@@ -520,7 +520,14 @@ def _check_resume(out: Path, config, resolved) -> dict:
 
 
 # ------------------------------------------------------------------------------------ the run
+_STOP_SIGNALS: list[int] = []  # SIGTERMs seen by the running run (see _raise_interrupt)
+
+
 def _raise_interrupt(signum, frame):
+    # Recorded as well as raised: a handler's exception that lands inside a finalizer or a gc
+    # callback (jax's _xla_gc_callback) is printed and dropped by Python, and the run would go on.
+    # The chunk loop then stops at the next chunk's start.
+    _STOP_SIGNALS.append(signum)
     raise KeyboardInterrupt(f"signal {signum}")
 
 
@@ -530,6 +537,7 @@ def _sigterm_as_interrupt():
     off the main thread, where handlers cannot be set)."""
     if threading.current_thread() is not threading.main_thread():
         return None
+    _STOP_SIGNALS.clear()
     return signal.signal(signal.SIGTERM, _raise_interrupt)
 
 
@@ -725,6 +733,8 @@ def run(
     previous_sigterm = _sigterm_as_interrupt()
     try:
         for chunk in range(start_chunk, trainer.num_chunks):
+            if _STOP_SIGNALS:  # a SIGTERM whose KeyboardInterrupt Python dropped
+                raise KeyboardInterrupt(f"signal {_STOP_SIGNALS[0]}")
             if progress:
                 progress.start_chunk(trainer.steps_per_chunk)
             tc = time.time()

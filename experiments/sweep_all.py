@@ -13,7 +13,7 @@ that already holds a run is refused unless ``--resume`` or ``--overwrite`` says 
 ``--jobs N`` runs up to N files at once. On a GPU the MinAtar programs are launch-bound (a few
 hundred microseconds an iteration, the device idle between small kernels), so several processes
 can share it; ``benchmarks/bench_concurrent.py`` measures what that gains (``benchmarks/RESULTS.md``).
-With N > 1 each process allocates GPU memory as it needs it (``XLA_PYTHON_CLIENT_PREALLOCATE=false``)
+This process itself stays on the CPU. With N > 1 each run allocates GPU memory as it needs it (``XLA_PYTHON_CLIENT_PREALLOCATE=false``)
 instead of reserving 75% of it, and each checks only its own training state against the device's
 memory: keep the states' sum within it (the start of each log says how large each state is).
 """
@@ -99,10 +99,15 @@ def main(argv=None) -> int:
         while pending or running:
             while pending and len(running) < a.jobs:
                 f, run_dir, argv = pending.pop(0)
-                log = open(f"{run_dir}.log", "w")
-                proc = subprocess.Popen([sys.executable, str(HERE / "sweep.py"), *argv], env=env,
-                                        stdout=log, stderr=subprocess.STDOUT)
-                running[proc] = (f, run_dir, log, time.time())
+                # A child in its own session gets each stop signal once, from here. (Not by
+                # blocking signals while it starts: a child inherits the blocked mask.)
+                log, proc = open(f"{run_dir}.log", "a" if a.resume else "w"), None
+                try:
+                    proc = subprocess.Popen([sys.executable, str(HERE / "sweep.py"), *argv], env=env,
+                                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                finally:  # tracked even if a signal lands as it starts
+                    if proc is not None:
+                        running[proc] = (f, run_dir, log, time.time())
                 print(f"started {Path(f).name} -> {run_dir} (log {run_dir}.log)", flush=True)
             for proc in [p for p in running if p.poll() is not None]:
                 f, run_dir, log, start = running.pop(proc)
@@ -112,11 +117,10 @@ def main(argv=None) -> int:
                       f"rc={proc.returncode} in {done[f][1]:.0f} s", flush=True)
             time.sleep(0.5)
     except KeyboardInterrupt as e:
-        # Ctrl-C reached the children too (one process group); a SIGTERM reached only this
-        # process, so pass it on. Each child saves what it has and exits; wait for them.
-        if str(e) == "SIGTERM":
-            for proc in running:
-                proc.send_signal(signal.SIGTERM)
+        # The children run in their own sessions: pass the signal on, once. Each saves what it
+        # has and exits; wait for them.
+        for proc in running:
+            proc.send_signal(signal.SIGTERM if str(e) == "SIGTERM" else signal.SIGINT)
         for proc, (f, _, log, start) in running.items():
             proc.wait()
             log.close()
@@ -134,4 +138,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")  # this process only checks files: the GPU is the runs'
     sys.exit(main())

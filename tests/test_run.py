@@ -580,6 +580,20 @@ def test_progress_line(tmp_path):
     assert len([x for x in lines if "steps (" in x]) == 6  # one line per evaluation off a terminal
 
 
+def test_a_sigterm_whose_interrupt_python_dropped_still_stops_the_run(tmp_path, monkeypatch):
+    """Python drops an exception raised by a signal handler inside a finalizer or gc callback
+    (seen: jax's ``_xla_gc_callback``); the run must stop at the next chunk all the same."""
+    monkeypatch.setattr(run_lib, "_raise_interrupt", lambda signum, frame: run_lib._STOP_SIGNALS.append(signum))
+    timer = threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM))
+    timer.start()
+    try:
+        with pytest.raises(run_lib.RunInterrupted):
+            fake_run(tmp_path / "r", steps=2_000_000)
+    finally:
+        timer.cancel()
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["status"] == "interrupted"
+
+
 def test_sigterm_records_interrupted_and_resumes(tmp_path):
     """``timeout`` / a scheduler's SIGTERM ends a run like Ctrl-C: summary says how to resume."""
     out = tmp_path / "r"

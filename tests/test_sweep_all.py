@@ -69,6 +69,8 @@ def test_a_bad_file_anywhere_stops_the_command_before_any_run(tmp_path, capsys):
 
 
 def test_sigterm_stops_every_running_file_as_an_interrupted_run(tmp_path):
+    import os
+    import shutil
     import signal
     import subprocess
     import time
@@ -79,10 +81,19 @@ def test_sigterm_stops_every_running_file_as_an_interrupted_run(tmp_path):
     proc = subprocess.Popen([sys.executable, str(ROOT / "experiments" / "sweep_all.py"), str(spec),
                              "--out", str(out)], cwd=ROOT)
     metrics = out / "long" / "metrics.csv"
-    deadline = time.time() + 120
-    while not (metrics.exists() and len(metrics.read_text().splitlines()) > 2) and time.time() < deadline:
-        time.sleep(0.5)
-    proc.send_signal(signal.SIGTERM)  # to the parent only, as a scheduler would
-    assert proc.wait(timeout=120) == 1
+    try:
+        deadline = time.time() + 300
+        while not (metrics.exists() and len(metrics.read_text().splitlines()) > 2):
+            assert time.time() < deadline, "the run never reached its second evaluation"
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)  # to the command only, as a scheduler would
+        assert proc.wait(timeout=120) == 1
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        pgrep = shutil.which("pgrep")
+        found = subprocess.run([pgrep, "-f", str(spec)], capture_output=True, text=True).stdout if pgrep else ""
+        for pid in found.split():
+            os.kill(int(pid), signal.SIGKILL)  # no run outlives a failed test
     summary = json.loads((out / "long" / "summary.json").read_text())
     assert summary["status"] == "interrupted"
