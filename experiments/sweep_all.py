@@ -13,9 +13,14 @@ that already holds a run is refused unless ``--resume`` or ``--overwrite`` says 
 ``--jobs N`` runs up to N files at once. On a GPU the MinAtar programs are launch-bound (a few
 hundred microseconds an iteration, the device idle between small kernels), so several processes
 can share it; ``benchmarks/bench_concurrent.py`` measures what that gains (``benchmarks/RESULTS.md``).
-This process itself stays on the CPU. With N > 1 each run allocates GPU memory as it needs it (``XLA_PYTHON_CLIENT_PREALLOCATE=false``)
-instead of reserving 75% of it, and each checks only its own training state against the device's
-memory: keep the states' sum within it (the start of each log says how large each state is).
+This process itself stays on the CPU. With N > 1 each run allocates GPU memory as it needs it
+(``XLA_PYTHON_CLIENT_PREALLOCATE=false``) instead of reserving 75% of it, and each checks only its
+own training state against the device's memory: keep the states' sum within it (the start of each
+log says how large each state is).
+
+Ctrl-C or a SIGTERM to this command reaches every running file once (each runs in its own session
+and gets the signal from here) and stops it as it would stop one ``sweep.py``: each saves what it
+has, and ``--resume`` continues (its log is appended to).
 """
 
 from __future__ import annotations
