@@ -46,8 +46,6 @@ def plan(files: list[str], out: str, steps, seeds, sets: list[str], resume: bool
     """``[(file, run_dir, sweep_argv)]``, every entry checked as ``sweep.py`` would check it."""
     from anstep_jax import run as run_lib
 
-    if not files:
-        raise ConfigError("give at least one sweep file")
     stems = [Path(f).stem for f in files]
     dupes = sorted({s for s in stems if stems.count(s) > 1})
     if dupes:
