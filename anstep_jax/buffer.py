@@ -370,6 +370,9 @@ def sample_drawn(
     """:func:`sample` with its random numbers given (``lane, u`` of :func:`sample_draws`)."""
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
+    if n_max is None and decay is not None:
+        raise ValueError("decay was given without n_max: pass n_max too (Eq. 7 needs both), or "
+                         "neither for n = the whole window up to the episode end")
     # Age index 0 is the oldest written slot, size - 1 the newest.
     # floor(u * size) rather than randint with a traced bound: the same distribution (up to
     # float32 resolution, 2^-24 per slot) and far cheaper to compile.

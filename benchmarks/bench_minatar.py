@@ -20,6 +20,12 @@ the real run pays between evaluations).  Reported: env steps/s over all rows, an
     python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml \
         --field compact_replay --values false,true --chunk-steps 128000 --chunks 1 \
         --full-steps 1024000 --out DIR
+    python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml \
+        --only n=1 --field seeds --values 1,8 --chunk-steps 128000 --chunks 1 \
+        --full-steps 1024000 --out DIR          # 8 seeds in one program against one seed
+
+With ``--field seeds`` the rows differ between settings: compare the wall time per chunk
+(``chunk_s``; 8 seeds within 1.5x of one is issue 5's goal), not the env steps/s over all rows.
 
 ``index_barrier`` is not a config field: ``off`` builds the program with ``buffer._take`` as it
 was before session 10 (no ``optimization_barrier`` on the read index), the baseline of that fix.
@@ -122,11 +128,14 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk-steps", type=int, default=50_000, help="env steps per row per timed chunk")
     ap.add_argument("--chunks", type=int, default=2, help="timed chunks per setting")
     ap.add_argument("--full-steps", type=int, default=5_000_000, help="steps per row of the full run")
+    ap.add_argument("--only", help="comma list of the file's variant labels to run (default: all)")
     ap.add_argument("--quick", action="store_true", help="tiny sizes for a CPU check")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     try:
         spec = load_file(a.config)
+        if a.only:
+            spec = sweep.select_variants(spec, a.only.split(","))
         code_setting = a.field in CODE_SETTINGS
         if code_setting:
             values = a.values.split(",")
@@ -157,11 +166,11 @@ def main(argv=None) -> int:
             state, _ = chunk_fn(state, batch, 0)  # traced and compiled here, under the setting
         jax.block_until_ready(state)
         first_s[str(v)] = time.perf_counter() - t
-        programs[str(v)] = [chunk_fn, state, batch]
+        programs[str(v)] = [chunk_fn, state, batch, rows, spc]
     times = {k: [] for k in programs}
     for c in range(1, a.chunks + 1):
         for k, prog in programs.items():
-            chunk_fn, state, batch = prog
+            chunk_fn, state, batch = prog[:3]
             t = time.perf_counter()
             with setting(k):
                 state, metrics = chunk_fn(state, batch, c)
@@ -171,22 +180,25 @@ def main(argv=None) -> int:
     results = []
     for k, ts in times.items():
         med = statistics.median(ts)
+        rows, spc = programs[k][3:]  # each setting's own (they differ with --field seeds, say)
         sps = spc * rows / med
         cache_size = getattr(programs[k][0], "_cache_size", None)  # compiled versions: 1 unless retraced
         results.append(dict(field=a.field, value=k, rows=rows, chunk_steps=spc, chunk_s=[round(t, 3) for t in ts],
                             compiled_versions=cache_size() if cache_size else None,
                             first_chunk_s=round(first_s[k], 1), sps_all_rows=round(sps, 1),
                             minutes_per_full_game=round(a.full_steps * rows / sps / 60, 1)))
-    base = results[0]["sps_all_rows"]
+    base, base_chunk = results[0]["sps_all_rows"], statistics.median(results[0]["chunk_s"])
     dev = jax.devices()[0]
     print(f"{dev.platform}:{dev.device_kind}, jax {jax.__version__}, {time.strftime('%Y-%m-%d')}, "
-          f"{Path(a.config).name}, {rows} rows, `bench_minatar.py {' '.join(argv if argv is not None else sys.argv[1:])}`")
-    print(f"| {a.field} | env steps/s, all rows | vs {results[0]['value']} | min per {a.full_steps:,}-step game | "
-          "compile + first chunk s |")
-    print("|---|---|---|---|---|")
+          f"{Path(a.config).name}, `bench_minatar.py {' '.join(argv if argv is not None else sys.argv[1:])}`")
+    first = results[0]["value"]
+    print(f"| {a.field} | rows | env steps/s, all rows | vs {first} | chunk s (median) | chunk time vs {first} | "
+          f"min per {a.full_steps:,}-step game | compile + first chunk s |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in results:
-        print(f"| {r['value']} | {r['sps_all_rows']:,.0f} | {r['sps_all_rows'] / base:.2f}x | "
-              f"{r['minutes_per_full_game']} | {r['first_chunk_s']} |")
+        chunk = statistics.median(r["chunk_s"])
+        print(f"| {r['value']} | {r['rows']} | {r['sps_all_rows']:,.0f} | {r['sps_all_rows'] / base:.2f}x | "
+              f"{chunk:.3f} | {chunk / base_chunk:.2f}x | {r['minutes_per_full_game']} | {r['first_chunk_s']} |")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_minatar.json").write_text(json.dumps(dict(device=str(dev), config=a.config, rows=results), indent=1))

@@ -66,6 +66,23 @@ def test_bench_minatar_times_each_setting_of_a_field(tmp_path):
         assert r["compiled_versions"] == 1
 
 
+def test_bench_minatar_one_variant_over_seed_counts(tmp_path, capsys):
+    # Issue 5's "8 seeds within 1.5x of one": --only keeps one target, --field seeds changes the
+    # rows, and the table compares wall time per chunk (not env steps/s over different rows).
+    cfg = str(ROOT / "experiments" / "configs" / "cartpole.yaml")
+    bench = load("bench_minatar")
+    assert bench.main(["--config", cfg, "--quick", "--only", "n=1", "--field", "seeds", "--values", "1,2",
+                       "--chunk-steps", "600", "--chunks", "1", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "bench_minatar.json").read_text())["rows"]
+    assert [(r["value"], r["rows"]) for r in rows] == [("1", 1), ("2", 2)]
+    out = capsys.readouterr().out
+    assert "chunk time vs 1" in out and "| 2 | 2 |" in out
+    assert bench.main(["--config", cfg, "--quick", "--only", "n=5", "--field", "seeds", "--values", "1,2",
+                       "--out", str(tmp_path / "never")]) == 2
+    assert "no variant 'n=5'" in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()
+
+
 def test_bench_minatar_index_barrier_baseline_is_patched_in_and_out(tmp_path):
     from anstep_jax import buffer as buffer_lib
 

@@ -733,3 +733,12 @@ def test_a_ring_one_entry_short_is_caught():
         assert np.all(ok | np.all(np.isnan(got), axis=-1))  # right, or NaN: never a wrong value
         stale += int(np.sum(~ok))
     assert stale > 0
+
+
+def test_decay_without_n_max_is_an_error_not_ignored():
+    steps, counters = stream_with_flags(8, {})
+    state, _ = fill(1, 8, steps, counters)
+    with pytest.raises(ValueError, match="decay was given without n_max"):
+        buffer.sample(state, jax.random.PRNGKey(0), 16, 4, 0, decay=10.0)
+    with pytest.raises(ValueError, match="window must be >= 1"):
+        buffer.sample(state, jax.random.PRNGKey(0), 16, 0, 0)

@@ -3,16 +3,25 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from anstep_jax import buffer as buffer_lib
 from anstep_jax import run as run_lib
 from anstep_jax.agents import dqn
 from anstep_jax.agents.common import stack_variants, target_params
 from anstep_jax.config import ConfigError
+
+try:  # tests/ as a package, or tests/ on sys.path (pytest's default rootdir-less import)
+    from tests import reference as ref
+except ImportError:
+    import reference as ref
 
 
 @pytest.mark.parametrize(
@@ -284,3 +293,106 @@ def test_reset_every_draws_fresh_starts_and_adds_no_conditional():
 def test_negative_reset_every_is_rejected_before_compiling():
     with pytest.raises(ConfigError, match="--reset-every must be >= 0, got -1"):
         dqn.make_trainer(dqn.DQNConfig(reset_every=-1))
+
+
+# ------------------------------------------------------------------ the agent's targets, by hand
+GAMMA, EPS, LAM, LANES, CAPACITY, WINDOW = 0.9, 0.2, 0.9, 2, 5, 4
+
+
+def _linear_q(params, obs):
+    return obs.astype(jnp.float32) @ params["w"] + params["b"]
+
+
+_JITTED_TARGETS = {}
+
+
+def _target_fn(target, double):
+    """``dqn.make_target`` with a linear Q, compiled once per (target, double) in this module."""
+    if (target, double) not in _JITTED_TARGETS:
+        cfg = dqn.DQNConfig(target=target, gamma=GAMMA, double=double, target_epsilon=EPS,
+                            retrace_lambda=LAM)
+        _JITTED_TARGETS[target, double] = jax.jit(dqn.make_target(cfg, _linear_q, WINDOW))
+    return _JITTED_TARGETS[target, double]
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), target=st.sampled_from(["nstep", "adaptive", "retrace"]),
+       double=st.booleans(), num_adds=st.integers(1, 3 * CAPACITY))
+def test_targets_equal_a_plain_python_reference(seed, target, double, num_adds):
+    """DQN's targets on a real replay (wrap-around, the write head, terminal and truncated steps
+    inside windows, a truncation's final observation) against the per-sample definitions: Eq. 1
+    with the bootstrap ``Q_target(s_n, argmax Q(s_n))`` (double) or ``max Q_target(s_n)``, n from
+    Eq. 7 for adaptive; Retrace's backward recursion with ``c = lambda min(1, pi/mu)``."""
+    rng = np.random.default_rng(seed)
+    obs_dim, num_actions = 3, 3
+    params = dict(w=rng.normal(size=(obs_dim, num_actions)).astype(np.float32),
+                  b=rng.normal(size=num_actions).astype(np.float32))
+    target_params = jax.tree.map(lambda x: (x + rng.normal(size=x.shape)).astype(np.float32), params)
+    example = dict(obs=jnp.zeros(obs_dim), next_obs=jnp.zeros(obs_dim), action=jnp.int32(0),
+                   reward=jnp.float32(0), terminated=jnp.bool_(False), truncated=jnp.bool_(False),
+                   log_mu=jnp.float32(0))
+    buf = buffer_lib.init(example, LANES, CAPACITY)
+    history = []
+    for t in range(num_adds):
+        u = rng.uniform(size=LANES)
+        terminated, truncated = u < 0.2, (u >= 0.2) & (u < 0.4)
+        tr = dict(obs=rng.normal(size=(LANES, obs_dim)).astype(np.float32),
+                  next_obs=rng.normal(size=(LANES, obs_dim)).astype(np.float32),
+                  action=rng.integers(0, num_actions, LANES).astype(np.int32),
+                  reward=rng.normal(size=LANES).astype(np.float32), terminated=terminated,
+                  truncated=truncated,
+                  log_mu=np.log(rng.uniform(0.1, 1.0, LANES)).astype(np.float32))
+        history.append((tr, 3 * t))
+        buf = buffer_lib.add(buf, tr, jnp.int32(3 * t))
+    now, decay = 3 * num_adds + 1, 20.0
+    n_max = {"nstep": 3, "adaptive": WINDOW, "retrace": WINDOW}[target]
+    win = buffer_lib.sample(buf, jax.random.PRNGKey(seed % 1000), 64, WINDOW, jnp.int32(now),
+                            n_max=n_max, decay=decay if target == "adaptive" else math.inf)
+    g, evaluations = _target_fn(target, double)(params, target_params, buf, win)
+    assert evaluations == (2 * WINDOW + 2 if target == "retrace" else 1)
+
+    def q(p, o):
+        return o @ p["w"] + p["b"]
+
+    def pi(o):
+        probs = np.full(num_actions, EPS / num_actions)
+        probs[np.argmax(q(params, o))] += 1 - EPS
+        return probs
+
+    def v_retrace(o):
+        return float(pi(o) @ q(target_params, o))
+
+    def v_nstep(o):
+        qt = q(target_params, o)
+        return float(qt[np.argmax(q(params, o))] if double else qt.max())
+
+    lanes, starts, ns = np.asarray(win.lane), np.asarray(win.slot[:, 0]), np.asarray(win.n)
+    for b in range(64):
+        lane = lanes[b]
+        t0 = next(t for t in range(max(0, num_adds - CAPACITY), num_adds) if t % CAPACITY == starts[b])
+        steps = []
+        for t in range(t0, min(t0 + WINDOW, num_adds)):  # never past the write head
+            steps.append(history[t][0])
+            if steps[-1]["terminated"][lane] or steps[-1]["truncated"][lane]:
+                break  # nor past an episode end
+        if target == "adaptive":
+            age = now - history[t0][1]
+            if ref.near_half(ref.adaptive_n_float(age, n_max, decay)):
+                continue  # float32 and float64 may round n differently there
+            want_n = min(ref.adaptive_n(age, n_max, decay), len(steps))
+        else:
+            want_n = min(n_max, len(steps))
+        assert ns[b] == want_n, (b, ns[b], want_n)
+        steps = steps[:want_n]
+        last = steps[-1]
+        if target == "retrace":
+            want = last["reward"][lane] + GAMMA * (1 - last["terminated"][lane]) * v_retrace(last["next_obs"][lane])
+            for k in range(want_n - 2, -1, -1):
+                o1, a1 = steps[k + 1]["obs"][lane], steps[k + 1]["action"][lane]
+                c = LAM * min(1.0, pi(o1)[a1] / math.exp(steps[k + 1]["log_mu"][lane]))
+                want = steps[k]["reward"][lane] + GAMMA * (
+                    v_retrace(o1) - c * q(target_params, o1)[a1] + c * want)
+        else:
+            want = sum(GAMMA**k * s["reward"][lane] for k, s in enumerate(steps))
+            want += GAMMA**want_n * (1 - last["terminated"][lane]) * v_nstep(last["next_obs"][lane])
+        np.testing.assert_allclose(float(g[b]), want, rtol=1e-4, atol=1e-4)

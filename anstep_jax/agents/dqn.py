@@ -1,8 +1,8 @@
 """Pure-JAX DQN on gymnax with fixed-n, adaptive-n (paper Algorithm 1) and Retrace targets.
 
 The paper's Q-learning side (Sec. 6.2).  The whole run (acting in ``num_envs`` gymnax envs with a
-decaying epsilon-greedy behaviour policy, replay with policy-age stamps, variable-n targets, Huber
-loss, optax update, periodic target copy, greedy evaluation) is one ``lax.scan`` per evaluation
+decaying epsilon-greedy behaviour policy, replay with policy-age stamps, variable-n targets, squared
+error (Huber with ``huber=True``), optax update, periodic target copy, greedy evaluation) is one ``lax.scan`` per evaluation
 chunk; ``jax.jit(jax.vmap(make_train(config)))(keys)`` trains many seeds in one program.
 
 Targets, per sample ``i`` with effective ``n_i`` (paper Eq. 1, 7):
@@ -153,6 +153,55 @@ def evaluate_discrete(env, policy_fn, key, num_episodes: int, max_steps: int):
     return jnp.mean(ret)
 
 
+def make_target(config: DQNConfig, q_values, window: int):
+    """``target(params, target_params, buf, win) -> (G [B], network evaluations per sample)``
+    for ``config.target`` on windows ``win`` of ``buffer.sample``; ``q_values(params, obs)``.
+
+    n-step and adaptive (paper Eq. 1, with the n of Eq. 7 in ``win.n``): the masked-discount sum
+    of the window's rewards plus ``gamma^n Q_target(s_n, argmax_a Q(s_n, a))`` where step n - 1
+    is not terminal (double DQN; the target network's own max without it), one bootstrap
+    evaluation per sample.  Retrace (Munos et al. 2016): ``c = lambda min(1, pi/mu)`` with ``pi``
+    the ``target_epsilon``-greedy policy of the online network and ``mu`` the stored behaviour
+    probability, over the whole window (2T + 2 evaluations).
+    """
+
+    def nstep_target(params, target_params, buf, win):
+        boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
+        q_next_target = q_values(target_params, boot_obs)
+        select_from = q_values(params, boot_obs) if config.double else q_next_target
+        a_star = jnp.argmax(select_from, axis=-1)
+        v = jnp.take_along_axis(q_next_target, a_star[:, None], axis=-1)[:, 0]
+        g = buffer_lib.nstep_target(buf, win, config.gamma, v)
+        return g, 1
+
+    def retrace_target(params, target_params, buf, win):
+        obs_w = buffer_lib.gather_window(buf, win, "obs")  # [B, T, ...]
+        act_w = buffer_lib.gather_window(buf, win, "action")
+        log_mu_w = buffer_lib.gather_window(buf, win, "log_mu")
+        boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
+        q_online_w = q_values(params, obs_w)  # [B, T, A]
+        q_target_w = q_values(target_params, obs_w)
+        pi_w = epsilon_greedy_probs(q_online_w, config.target_epsilon)
+        v_w = jnp.sum(pi_w * q_target_w, axis=-1)  # V(s_k) under pi, [B, T]
+        v_boot = jnp.sum(
+            epsilon_greedy_probs(q_values(params, boot_obs), config.target_epsilon)
+            * q_values(target_params, boot_obs), axis=-1)
+        # V(s_{k+1}) is V of the next window step inside the episode, and of the stored next
+        # observation at the last step (the final observation after a truncation).
+        k = jnp.arange(window)[None, :]
+        v_shift = jnp.concatenate([v_w[:, 1:], jnp.zeros_like(v_w[:, :1])], axis=1)
+        v_next = jnp.where(k == (win.n - 1)[:, None], v_boot[:, None], v_shift)
+        q_taken = jnp.take_along_axis(q_target_w, act_w[..., None], axis=-1)[..., 0]
+        log_pi = jnp.log(jnp.take_along_axis(pi_w, act_w[..., None], axis=-1)[..., 0] + 1e-12)
+        traces = targets_lib.retrace_coefficients(log_pi, log_mu_w, config.retrace_lambda)
+        g = targets_lib.retrace_return(
+            q_taken, v_next, win.reward, buffer_lib.discounts(win, config.gamma), traces, win.n
+        )
+        return g, 2 * window + 2
+
+    return retrace_target if config.target == "retrace" else nstep_target
+
+
 def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
     """Build the DQN trainer for ``config``.  ``window`` (default ``config.window``) lets several
     variants with different n share one program (the largest n sets it)."""
@@ -168,7 +217,6 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
     epsilon_at = linear_schedule(
         config.epsilon_start, config.epsilon_end, config.epsilon_fraction * config.steps
     )
-    is_retrace = config.target == "retrace"
     storage = env.obs_storage_dtype
     tx = optax.chain(
         optax.clip_by_global_norm(config.max_grad_norm) if config.max_grad_norm > 0 else optax.identity(),
@@ -206,42 +254,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
             episode_return=jnp.zeros(num_envs),
         ))
 
-    # ------------------------------------------------------------------------------ targets
-    def nstep_target(params, target_params, buf, win):
-        boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
-        q_next_target = q_values(target_params, boot_obs)
-        select_from = q_values(params, boot_obs) if config.double else q_next_target
-        a_star = jnp.argmax(select_from, axis=-1)
-        v = jnp.take_along_axis(q_next_target, a_star[:, None], axis=-1)[:, 0]
-        g = buffer_lib.nstep_target(buf, win, config.gamma, v)
-        return g, 1
-
-    def retrace_target(params, target_params, buf, win):
-        obs_w = buffer_lib.gather_window(buf, win, "obs")  # [B, T, ...]
-        act_w = buffer_lib.gather_window(buf, win, "action")
-        log_mu_w = buffer_lib.gather_window(buf, win, "log_mu")
-        boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
-        q_online_w = q_values(params, obs_w)  # [B, T, A]
-        q_target_w = q_values(target_params, obs_w)
-        pi_w = epsilon_greedy_probs(q_online_w, config.target_epsilon)
-        v_w = jnp.sum(pi_w * q_target_w, axis=-1)  # V(s_k) under pi, [B, T]
-        v_boot = jnp.sum(
-            epsilon_greedy_probs(q_values(params, boot_obs), config.target_epsilon)
-            * q_values(target_params, boot_obs), axis=-1)
-        # V(s_{k+1}) is V of the next window step inside the episode, and of the stored next
-        # observation at the last step (the final observation after a truncation).
-        k = jnp.arange(window)[None, :]
-        v_shift = jnp.concatenate([v_w[:, 1:], jnp.zeros_like(v_w[:, :1])], axis=1)
-        v_next = jnp.where(k == (win.n - 1)[:, None], v_boot[:, None], v_shift)
-        q_taken = jnp.take_along_axis(q_target_w, act_w[..., None], axis=-1)[..., 0]
-        log_pi = jnp.log(jnp.take_along_axis(pi_w, act_w[..., None], axis=-1)[..., 0] + 1e-12)
-        traces = targets_lib.retrace_coefficients(log_pi, log_mu_w, config.retrace_lambda)
-        g = targets_lib.retrace_return(
-            q_taken, v_next, win.reward, buffer_lib.discounts(win, config.gamma), traces, win.n
-        )
-        return g, 2 * window + 2
-
-    compute_target = retrace_target if is_retrace else nstep_target
+    compute_target = make_target(config, q_values, window)
 
     def update(state: DQNState, variant: TargetParams, key):
         buf = state.buffer

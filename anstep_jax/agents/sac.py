@@ -1,7 +1,7 @@
 """Pure-JAX SAC (Haarnoja et al. 2018) with fixed-n, adaptive-n (paper Algorithm 1) and Retrace
 targets, on brax-on-MJX tasks and gymnax's continuous tasks (Pendulum-v1).
 
-The paper's actor-critic side (Sec. 6.3).  Tanh-Gaussian policy (log-probability with the tanh
+The paper's actor-critic side (Sec. 6.1).  Tanh-Gaussian policy (log-probability with the tanh
 correction), twin critics with Polyak-averaged targets, automatic entropy tuning (target entropy
 ``-action_dim``), running observation normalisation (kept in the train state, updated from every
 collected observation, applied in every network call), ``num_envs`` parallel envs and
