@@ -287,3 +287,30 @@ def test_gymnax_env_rejects_brax_only_arguments():
 
     with pytest.raises(ConfigError, match="gymnax env 'CartPole-v1' takes no episode_length argument"):
         envs.make_env("CartPole-v1", episode_length=10)
+
+
+@pytest.mark.parametrize("reset_pool", [False, True])
+def test_pendulum_time_limit_is_a_truncation_with_its_final_observation(reset_pool):
+    """Pendulum-v1 never terminates; its 200-step limit is ``truncated`` (not ``terminated``) at
+    exactly step 200, and that step's ``final_obs`` is the ending episode's last observation (what
+    SAC bootstraps from), not the next episode's first, which ``obs`` holds. Before it,
+    ``final_obs`` is ``obs``."""
+    env = envs.make_env("Pendulum-v1", reset_pool=reset_pool)
+    limit = env.max_episode_steps
+    assert limit == 200
+
+    def body(state, key):
+        new, st = env.step(key, state, jnp.zeros(env.num_actions))
+        return new, (st.obs, st.final_obs, st.terminated, st.truncated, jnp.cos(getattr(state, "inner", state).theta))
+
+    _, state = env.reset(jax.random.PRNGKey(0))
+    _, (obs, final, term, trunc, cos_before) = jax.jit(
+        lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.PRNGKey(1), limit + 5)))(state)
+    obs, final, term, trunc = map(np.asarray, (obs, final, term, trunc))
+    assert not term.any()
+    np.testing.assert_array_equal(np.flatnonzero(trunc), [limit - 1])
+    np.testing.assert_array_equal(obs[: limit - 1], final[: limit - 1])
+    assert not np.allclose(obs[limit - 1], final[limit - 1])
+    # the final observation continues the episode: one 0.05 s step at |theta_dot| <= 8 moves
+    # theta by at most 0.4, so cos(theta) by at most 0.4 (the next episode's angle is random)
+    assert abs(final[limit - 1, 0] - float(cos_before[limit - 1])) <= 0.4 + 1e-5

@@ -491,3 +491,74 @@ def test_pooled_resets_on_pendulum_train_and_add_no_conditional():
             _, m = jax.jit(trainer.train)(jax.random.PRNGKey(1), trainer.variant)
             assert np.isfinite(np.asarray(m["eval_return"])).all()
     assert conds[5] == conds[0]
+
+
+@pytest.mark.parametrize("compact", [False, True])
+def test_retrace_equals_its_backward_recursion_with_fractional_traces(compact):
+    """SAC Retrace on a wrapped replay (terminal and truncated steps inside windows, windows cut
+    by the write head) with traces strictly between 0 and lambda, against the recursion
+    ``G_k = r_k + gamma (1 - term_k) [V(s_{k+1}) - c_{k+1} Q(s_{k+1}, a_{k+1}) + c_{k+1} G_{k+1}]``,
+    ``c = lambda min(1, pi/mu)``, ``V`` the soft value, ``G_{n-1}`` bootstrapping from the stored
+    next (after a truncation: final) observation."""
+    alpha, lam, lanes, capacity, num_adds, batch = 0.3, 0.8, 2, 7, 12, 64
+    rng = np.random.default_rng(0)
+    cfg = tiny_config(target="retrace", trace_length=4, retrace_lambda=lam, compact_replay=compact)
+    parts = sac.build(cfg)
+    params = _params(parts, jax.random.PRNGKey(2))
+    target_critic = parts.critic_net.init(jax.random.PRNGKey(3), jnp.zeros((1, 3)), jnp.zeros((1, 1)))
+    norm = sac.ObsNorm.create((3,))
+    example = dict(obs=jnp.zeros(3), next_obs=jnp.zeros(3), action=jnp.zeros(1), reward=jnp.float32(0),
+                   terminated=jnp.bool_(False), truncated=jnp.bool_(False), log_mu=jnp.float32(0))
+    buf = buffer_lib.init(example, lanes, capacity, compact, time_limit=3 if compact else None)
+    obs = rng.normal(size=(num_adds + 1, lanes, 3)).astype(np.float32)
+    final = rng.normal(size=(num_adds, lanes, 3)).astype(np.float32)
+    terminated, truncated = np.zeros((num_adds, lanes), bool), np.zeros((num_adds, lanes), bool)
+    terminated[6, 0], truncated[9, 0], truncated[8, 1], terminated[11, 1] = True, True, True, True
+    history = []
+    for t in range(num_adds):
+        tr = dict(obs=obs[t], next_obs=np.where(truncated[t][:, None], final[t], obs[t + 1]),
+                  action=rng.uniform(-0.95, 0.95, (lanes, 1)).astype(np.float32),
+                  reward=rng.normal(size=lanes).astype(np.float32), terminated=terminated[t],
+                  truncated=truncated[t], log_mu=rng.normal(0.0, 1.0, lanes).astype(np.float32))
+        history.append(tr)
+        buf = buffer_lib.add(buf, tr, jnp.int32(t))
+    win = buffer_lib.sample(buf, jax.random.PRNGKey(5), batch, 4, jnp.int32(num_adds), n_max=4, decay=jnp.inf)
+    eps_w = jax.random.normal(jax.random.PRNGKey(7), (batch, 4, 1))
+    eps_b = jax.random.normal(jax.random.PRNGKey(8), (batch, 1))
+    got = np.asarray(jax.jit(parts.target_from_noise)((eps_w, eps_b), params, target_critic, norm, buf,
+                                                      win, alpha))
+
+    def policy(o):
+        return parts.policy(params.actor, norm, jnp.asarray(o)[None])
+
+    def soft_v(o, eps):
+        mean, log_std = policy(o)
+        a, log_p = sac.tanh_gaussian_from_noise(jnp.asarray(eps)[None], mean, log_std)
+        return float((jnp.min(parts.q_values(target_critic, norm, jnp.asarray(o)[None], a), -1) - alpha * log_p)[0])
+
+    def q(o, a):
+        return float(jnp.min(parts.q_values(target_critic, norm, jnp.asarray(o)[None], jnp.asarray(a)[None]), -1)[0])
+
+    def log_pi(o, a):
+        return float(sac.tanh_gaussian_log_prob(jnp.asarray(a)[None], *policy(o))[0])
+
+    lane_of, starts, ns = np.asarray(win.lane), np.asarray(win.slot[:, 0]), np.asarray(win.n)
+    fractional = 0
+    for b in range(batch):
+        lane = lane_of[b]
+        t0 = next(t for t in range(num_adds - capacity, num_adds) if t % capacity == starts[b])
+        steps = []
+        for t in range(t0, min(t0 + 4, num_adds)):
+            steps.append(history[t])
+            if terminated[t, lane] or truncated[t, lane]:
+                break
+        assert ns[b] == len(steps)
+        last = steps[-1]
+        want = last["reward"][lane] + GAMMA * (1 - last["terminated"][lane]) * soft_v(last["next_obs"][lane], eps_b[b])
+        for k in range(len(steps) - 2, -1, -1):
+            o1, a1 = steps[k + 1]["obs"][lane], steps[k + 1]["action"][lane]
+            c = lam * min(1.0, math.exp(log_pi(o1, a1) - steps[k + 1]["log_mu"][lane]))
+            fractional += 0 < c < lam
+            want = steps[k]["reward"][lane] + GAMMA * (soft_v(o1, eps_w[b, k + 1]) - c * q(o1, a1) + c * want)
+        np.testing.assert_allclose(got[b], want, rtol=1e-4, atol=1e-4)
+    assert fractional > 10  # the traces were cut, not all 0 or lambda
