@@ -85,7 +85,8 @@ def interrupted_message(last_saved: int | None, evaluations_total: int) -> str:
         return (f"interrupted; continue with the same command and --resume (from checkpoints/"
                 f"{last_saved}, {last_saved} of {evaluations_total} evaluations)")
     return ("interrupted before the first checkpoint, so --resume has nothing to continue from: "
-            "the same command with --overwrite starts again (checkpoint_every N saves every N "
+            "the same command with --overwrite starts again (--checkpoint-every N, in a sweep "
+            "--set checkpoint_every=N, saves every N "
             "evaluations; 0, the default, only at the end)")
 
 
@@ -191,14 +192,22 @@ def restore_checkpoint(run_dir: Path | str, step: int | None = None, abstract_st
     tests; zero-size arrays, which are not stored, as ``None``); with it (``jax.eval_shape`` of the
     trainer's init), as the trainer's own pytree.
     A checkpoint saved sharded over devices this process lacks is restored onto device 0.
+    Raises ``FileNotFoundError`` (one line naming what is there) for a directory that is not a run,
+    a run with no checkpoint yet, or a ``step`` it does not hold (``--keep`` deletes older ones).
     """
     import orbax.checkpoint as ocp
 
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.json").is_file() and not (run_dir / "checkpoints").is_dir():
+        raise FileNotFoundError(f"{run_dir} is not a run directory (no config.json, no checkpoints/)")
     manager = checkpoint_manager(run_dir, read_only=True)
     try:
-        step = manager.latest_step() if step is None else step
-        if step is None:
-            return None, None
+        have = sorted(manager.all_steps())
+        if not have:
+            raise FileNotFoundError(f"{run_dir} has no checkpoint yet (the run stopped before its first)")
+        step = have[-1] if step is None else step
+        if step not in have:
+            raise FileNotFoundError(f"{run_dir} has no checkpoint {step} (it has {', '.join(map(str, have))})")
         if abstract_state is None:
             args = ocp.args.StandardRestore()
         else:
@@ -214,6 +223,66 @@ def restore_checkpoint(run_dir: Path | str, step: int | None = None, abstract_st
             return manager.restore(step, args=ocp.args.StandardRestore(target)), int(step)
     finally:
         manager.close()
+
+
+def batch_rows(first_seed: int, num_seeds: int, variants: list[Variant]):
+    """``(keys, batched TargetParams, seed of each row, label of each row)`` of a run's program:
+    row ``r`` is seed ``first_seed + r % num_seeds`` of variant ``r // num_seeds``."""
+    rows = range(num_seeds * len(variants))
+    keys = jnp.stack([jax.random.PRNGKey(first_seed + r % num_seeds) for r in rows])
+    batch = stack_variants([variants[r // num_seeds].params for r in rows])
+    return keys, batch, [first_seed + r % num_seeds for r in rows], [variants[r // num_seeds].label for r in rows]
+
+
+@dataclass(frozen=True)
+class LoadedRun:
+    """A run directory's checkpoint as its trainer's own pytree (see :func:`load_run`)."""
+
+    config: Any  # the agent's config dataclass, as the run resolved it
+    trainer: Trainer  # built (nothing compiled): trainer.run_chunk, the env, the networks' shapes
+    state: Any  # the trainer's state, one row per (variant, seed) on every leaf's leading axis
+    step: int  # the checkpoint: evaluations done
+    variants: Any  # batched TargetParams, one row each (what run_chunk takes beside the state)
+    labels: list[str]  # variant label of each row
+    seeds: list[int]  # seed of each row
+
+
+def load_run(run_dir: Path | str, step: int | None = None) -> LoadedRun:
+    """Checkpoint ``step`` (default latest) of ``run_dir`` with the trainer's pytree types, for
+    notebooks and analysis: ``run.load_run("runs/x").state.params``, or go on with
+    ``jax.vmap(loaded.trainer.run_chunk, in_axes=(0, 0, None))(loaded.state, loaded.variants, c)``.
+
+    Rebuilds the agent's config from ``config.json`` (data only: JSON, never code from the run
+    directory) and its trainer; restores onto this process's default device. Raises
+    ``FileNotFoundError`` as :func:`restore_checkpoint` does, ``ConfigError`` for a config.json
+    this version cannot read.
+    """
+    import importlib
+
+    from anstep_jax.cli import AGENTS
+    from anstep_jax.config import from_dict
+
+    run_dir = Path(run_dir)
+    try:
+        record = json.loads((run_dir / "config.json").read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{run_dir} is not a run directory (no config.json)") from None
+    except ValueError as e:
+        raise ConfigError(f"{run_dir}/config.json is not JSON ({e})") from None
+    if record.get("agent") not in AGENTS:
+        raise ConfigError(f"{run_dir}/config.json: agent {record.get('agent')!r} is not one of "
+                          f"{', '.join(AGENTS)}")
+    module_name, cls_name, _ = AGENTS[record["agent"]]
+    module = importlib.import_module(module_name)
+    config = from_dict(getattr(module, cls_name), {**record["config"], "resume": False, "overwrite": False})
+    trainer = module.make_trainer(config, record["window"])
+    variants = [Variant(v["label"], TargetParams(n_max=jnp.int32(v["n_max"]), decay=jnp.float32(float(v["decay"]))))
+                for v in record["variants"]]
+    keys, batch, seed_of, label_of = batch_rows(config.seed, config.seeds, variants)
+    abstract = jax.eval_shape(jax.vmap(trainer.init), keys, batch)
+    state, step = restore_checkpoint(run_dir, step, abstract_state=abstract)
+    return LoadedRun(config=config, trainer=trainer, state=state, step=step, variants=batch,
+                     labels=label_of, seeds=seed_of)
 
 
 class _NoWriter:
@@ -664,11 +733,7 @@ def run(
     if place.mesh is not None:
         log(f"sharding {place.describe()}")
 
-    # Row r of the batch is seed r % S of variant r // S.
-    keys = jnp.stack([jax.random.PRNGKey(config.seed + r % num_seeds) for r in range(rows_n)])
-    batch_variants = stack_variants([variants[r // num_seeds].params for r in range(rows_n)])
-    seed_of = [config.seed + r % num_seeds for r in range(rows_n)]
-    label_of = [variants[r // num_seeds].label for r in range(rows_n)]
+    keys, batch_variants, seed_of, label_of = batch_rows(config.seed, num_seeds, variants)
     keys, batch_variants = place.put_rows((keys, batch_variants))  # pad + shard (identity on 1 device)
     init_fn = place.jit(jax.vmap(trainer.init))
     chunk_fn = place.jit(jax.vmap(trainer.run_chunk, in_axes=(0, 0, None)), donate_argnums=0)
@@ -723,7 +788,8 @@ def run(
                 "evaluations); nothing was changed")
             return dict(previous, state=state, wall_total_s=time.time() - t0)
         resumes.append(dict(from_checkpoint=step, at=time.strftime("%Y-%m-%dT%H:%M:%S")))
-        log(f"resuming {config.out} from checkpoint {step} ({start_chunk}/{trainer.num_chunks} evaluations done)")
+        where = f"from checkpoint {step}" if step is not None else "from the start (no checkpoint)"
+        log(f"resuming {config.out} {where} ({start_chunk}/{trainer.num_chunks} evaluations done)")
     if state is None:
         state = init_fn(keys, batch_variants)
     metrics_out = _MetricsWriter(out, rows) if writer else _NoWriter()

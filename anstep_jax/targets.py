@@ -163,6 +163,24 @@ def retrace_return(
     return q_taken[:, 0] + jnp.sum(jnp.where(in_window, weight * delta, 0.0), axis=1)
 
 
+def next_state_values(v_window: Array, v_bootstrap: Array, n: Array) -> Array:
+    """``V(s_{k+1})`` at every window step, the ``v_next`` of :func:`retrace_return`.
+
+    Inside the episode ``s_{k+1}`` is window step ``k + 1`` (``v_window[:, k + 1]``); at step
+    ``n - 1`` it is the stored next observation (after a truncation the final one), whose value is
+    ``v_bootstrap``.  Steps past ``n - 1`` are masked by :func:`retrace_return`.
+
+    Args:
+      v_window: [B, T] ``V(s_k)`` of the window's observations.
+      v_bootstrap: [B] ``V`` of the bootstrap observation of step ``n - 1``.
+      n: [B] int trace lengths in ``[1, T]``.
+    """
+    chex.assert_rank([v_window, v_bootstrap, n], [2, 1, 1])
+    k = jnp.arange(v_window.shape[1])[None, :]
+    v_shift = jnp.concatenate([v_window[:, 1:], jnp.zeros_like(v_window[:, :1])], axis=1)
+    return jnp.where(k == (n - 1)[:, None], v_bootstrap[:, None], v_shift)
+
+
 def clip_n(n: Array, max_n: Array) -> Array:
     """Effective n: the chosen n clipped to the steps the window really has (``max_n``).
 

@@ -105,6 +105,13 @@ def main(argv=None) -> int:
 
         print(f"sweep: {interrupt_hint(e)}", file=sys.stderr)
         return 130
+    except Exception as e:  # noqa: BLE001
+        from anstep_jax.run import NonFiniteError
+
+        if isinstance(e, NonFiniteError):  # summary.json says so; the last good checkpoint is kept
+            print(f"sweep: error: {e}", file=sys.stderr)
+            return 3
+        raise
     for label, finals in summary["final_return_by_variant"].items():
         print(f"{label}: final eval return {sum(finals) / len(finals):.2f} over {len(finals)} seeds")
     sps = summary["sps"]

@@ -414,6 +414,18 @@ def test_keep_and_summary_name_checkpoint(tmp_path):
     assert state["env"]["act"] is None  # zero-size leaves are not stored; inspection sees None
 
 
+def test_restore_checkpoint_names_what_is_missing(tmp_path):
+    with pytest.raises(FileNotFoundError, match="is not a run directory"):
+        run_lib.restore_checkpoint(tmp_path / "typo")
+    fake_run(tmp_path / "run", checkpoint_every=2, keep=2)
+    with pytest.raises(FileNotFoundError, match=r"has no checkpoint 2 \(it has 4, 6\)"):
+        run_lib.restore_checkpoint(tmp_path / "run", step=2)
+    with pytest.raises(run_lib.NonFiniteError):
+        fake_run(tmp_path / "none", nan_at_chunk=0)
+    with pytest.raises(FileNotFoundError, match="has no checkpoint yet"):
+        run_lib.restore_checkpoint(tmp_path / "none")
+
+
 def test_zero_size_leaves_round_trip_with_an_abstract_state(tmp_path):
     fake_run(tmp_path / "run", checkpoint_every=2)
     trainer = make_fake_trainer(FakeConfig(out=str(tmp_path)))

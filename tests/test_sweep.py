@@ -391,3 +391,17 @@ def test_make_results_aggregate_has_stratified_intervals(tmp_path):
     point, interval = row.split("|")[2:4]
     lo, hi = map(float, interval.strip(" []").split(","))
     assert lo <= float(point) <= hi and lo < hi
+
+
+def test_sweep_nonfinite_is_one_line_and_exit_3(tmp_path, capsys):
+    """A run whose loss blows up (lr 1e30) stops as runs.md's exit-code table says: one line on
+    stderr, exit 3, summary.json ``status: nonfinite`` (not a traceback)."""
+    out = tmp_path / "nan"
+    rc = sweep.main([str(ROOT / "experiments" / "configs" / "cartpole.yaml"), "--out", str(out),
+                     "--steps", "4000", "--seeds", "1", "--only", "n=1", "--set", "eval_every=2000",
+                     "--set", "learning_starts=500", "--set", "buffer_size=2000", "--set", "lr=1e30",
+                     "--set", "max_grad_norm=0", "--set", "checkpoint_every=0"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 3
+    assert len(err) == 1 and err[0].startswith("sweep: error: non-finite")
+    assert json.loads((out / "summary.json").read_text())["status"] == "nonfinite"

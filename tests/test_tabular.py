@@ -110,3 +110,31 @@ def test_validation_errors():
         tabular.TabularConfig(num_actions=1).validate()
     with pytest.raises(ConfigError):
         tabular.TabularConfig(buffer_size=64, num_envs=4, n_max=32).validate()
+
+
+def test_load_run_restores_the_trainers_state_and_continues_the_run_exactly(tmp_path):
+    """``run.load_run``: config.json rebuilt, the checkpoint restored as the trainer's own state
+    type, rows labelled as run.py orders them; running the next chunk from the loaded state
+    gives that chunk's evaluation returns as the run itself wrote them."""
+    import csv
+
+    from anstep_jax import run as run_lib
+
+    out = tmp_path / "r"
+    cfg = tabular.TabularConfig(target="adaptive", seeds=2, checkpoint_every=1, out=str(out), progress=False,
+                                **SMALL)
+    run_lib.run("tabular", cfg, tabular.make_trainer)
+    loaded = run_lib.load_run(out, step=1)
+    assert type(loaded.state) is tabular.TabularState and loaded.step == 1
+    assert loaded.seeds == [0, 1] and len(set(loaded.labels)) == 1
+    plain, _ = run_lib.restore_checkpoint(out, step=1)
+    np.testing.assert_array_equal(np.asarray(loaded.state.q), np.asarray(plain["q"]))
+    _, metrics = jax.jit(jax.vmap(loaded.trainer.run_chunk, in_axes=(0, 0, None)))(
+        loaded.state, loaded.variants, 1)
+    with (out / "metrics.csv").open() as fh:
+        written = [r for r in csv.DictReader(fh) if r["chunk"] == "1"]
+    assert [int(r["seed"]) for r in written] == loaded.seeds
+    np.testing.assert_array_equal(np.asarray(metrics["eval_return"], np.float32),
+                                  np.float32([r["eval_return"] for r in written]))
+    with pytest.raises(FileNotFoundError, match="not a run directory"):
+        run_lib.load_run(tmp_path / "typo")

@@ -373,6 +373,17 @@ def test_retrace_named_cases():
     )
 
 
+def test_next_state_values_shift_inside_and_bootstrap_at_n_minus_1():
+    v_window = jnp.array([[1.0, 2.0, 3.0, 4.0]] * 3)
+    v_boot = jnp.array([10.0, 20.0, 30.0])
+    got = np.asarray(targets.next_state_values(v_window, v_boot, jnp.array([1, 3, 4])))
+    # n = 1: the bootstrap at step 0; n = 3: steps 0-1 shifted, bootstrap at step 2; n = T: the
+    # bootstrap at the last step (what follows n - 1 is masked by retrace_return)
+    np.testing.assert_array_equal(got[0, :1], [10.0])
+    np.testing.assert_array_equal(got[1, :3], [2.0, 3.0, 20.0])
+    np.testing.assert_array_equal(got[2], [2.0, 3.0, 4.0, 30.0])
+
+
 def test_retrace_rejects_misuse():
     x = jnp.ones((2, 3))
     n = jnp.array([1, 3])

@@ -223,6 +223,25 @@ N_PERCENTILES = (10, 50, 90)
 N_DISTRIBUTION_COLUMNS = tuple(f"n_effective_p{q}" for q in N_PERCENTILES) + ("n_clipped_frac",)
 
 
+def discrete_retrace(q_window, pi_window, v_bootstrap, buf: buffer_lib.BufferState,
+                     win: buffer_lib.Window, gamma: float, lambda_: float) -> jax.Array:
+    """Retrace targets (Munos et al. 2016) of a discrete-action agent's windows ``win``.
+
+    ``q_window`` [B, T, A]: the critic's ``Q(s_k, .)`` (DQN: the target network's) at the window's
+    observations; ``pi_window`` [B, T, A]: the target policy there; ``v_bootstrap`` [B]:
+    ``E_pi Q`` at the bootstrap observation of step ``n - 1``.  The traces
+    ``c = lambda min(1, pi/mu)`` use the stored behaviour log-probability ``log_mu``."""
+    act_w = buffer_lib.gather_window(buf, win, "action")
+    log_mu_w = buffer_lib.gather_window(buf, win, "log_mu")
+    v_w = jnp.sum(pi_window * q_window, axis=-1)  # V(s_k) under pi, [B, T]
+    v_next = targets_lib.next_state_values(v_w, v_bootstrap, win.n)
+    q_taken = jnp.take_along_axis(q_window, act_w[..., None], axis=-1)[..., 0]
+    log_pi = jnp.log(jnp.take_along_axis(pi_window, act_w[..., None], axis=-1)[..., 0] + 1e-12)
+    traces = targets_lib.retrace_coefficients(log_pi, log_mu_w, lambda_)
+    return targets_lib.retrace_return(q_taken, v_next, win.reward, buffer_lib.discounts(win, gamma),
+                                      traces, win.n)
+
+
 def n_distribution(buffer: buffer_lib.BufferState, key: jax.Array, window: int, update_count,
                    variant: TargetParams, num_samples: int = 1024) -> dict:
     """The distribution of the effective n a learner update would use now (docs/design.md: "report

@@ -23,7 +23,6 @@ from flax import struct
 from anstep_jax import buffer as buffer_lib
 from anstep_jax import envs as envs_lib
 from anstep_jax import networks
-from anstep_jax import targets as targets_lib
 from anstep_jax.agents.common import (
     COMPACT_REPLAY_HELP,
     LEARN_GATES,
@@ -31,6 +30,7 @@ from anstep_jax.agents.common import (
     TargetParams,
     Trainer,
     chunk_metrics,
+    discrete_retrace,
     learn_if,
     linear_schedule,
     n_distribution,
@@ -176,27 +176,13 @@ def make_target(config: DQNConfig, q_values, window: int):
 
     def retrace_target(params, target_params, buf, win):
         obs_w = buffer_lib.gather_window(buf, win, "obs")  # [B, T, ...]
-        act_w = buffer_lib.gather_window(buf, win, "action")
-        log_mu_w = buffer_lib.gather_window(buf, win, "log_mu")
         boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
-        q_online_w = q_values(params, obs_w)  # [B, T, A]
-        q_target_w = q_values(target_params, obs_w)
-        pi_w = epsilon_greedy_probs(q_online_w, config.target_epsilon)
-        v_w = jnp.sum(pi_w * q_target_w, axis=-1)  # V(s_k) under pi, [B, T]
+        pi_w = epsilon_greedy_probs(q_values(params, obs_w), config.target_epsilon)  # [B, T, A]
         v_boot = jnp.sum(
             epsilon_greedy_probs(q_values(params, boot_obs), config.target_epsilon)
             * q_values(target_params, boot_obs), axis=-1)
-        # V(s_{k+1}) is V of the next window step inside the episode, and of the stored next
-        # observation at the last step (the final observation after a truncation).
-        k = jnp.arange(window)[None, :]
-        v_shift = jnp.concatenate([v_w[:, 1:], jnp.zeros_like(v_w[:, :1])], axis=1)
-        v_next = jnp.where(k == (win.n - 1)[:, None], v_boot[:, None], v_shift)
-        q_taken = jnp.take_along_axis(q_target_w, act_w[..., None], axis=-1)[..., 0]
-        log_pi = jnp.log(jnp.take_along_axis(pi_w, act_w[..., None], axis=-1)[..., 0] + 1e-12)
-        traces = targets_lib.retrace_coefficients(log_pi, log_mu_w, config.retrace_lambda)
-        g = targets_lib.retrace_return(
-            q_taken, v_next, win.reward, buffer_lib.discounts(win, config.gamma), traces, win.n
-        )
+        g = discrete_retrace(q_values(target_params, obs_w), pi_w, v_boot, buf, win, config.gamma,
+                             config.retrace_lambda)
         return g, 2 * window + 2
 
     return retrace_target if config.target == "retrace" else nstep_target

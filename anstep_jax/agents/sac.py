@@ -386,11 +386,7 @@ def build(config: SACConfig, window: int | None = None) -> SACParts:
         v_w, (mean_w, log_std_w) = soft_value_from_noise(eps_w, params, target_critic, obs_norm,
                                                          obs_w, alpha)
         v_boot, _ = soft_value_from_noise(eps_b, params, target_critic, obs_norm, boot_obs, alpha)
-        # V(s_{k+1}): the next window step inside the episode; the stored next observation at the
-        # last step (the final observation after a truncation).
-        k = jnp.arange(win.reward.shape[1])[None, :]
-        v_shift = jnp.concatenate([v_w[:, 1:], jnp.zeros_like(v_w[:, :1])], axis=1)
-        v_next = jnp.where(k == (win.n - 1)[:, None], v_boot[:, None], v_shift)
+        v_next = targets_lib.next_state_values(v_w, v_boot, win.n)  # V(s_{k+1}) [B, T]
         q_taken = jnp.min(q_values(target_critic, obs_norm, obs_w, act_w), axis=-1)
         log_pi = tanh_gaussian_log_prob(act_w, mean_w, log_std_w)
         traces = targets_lib.retrace_coefficients(log_pi, log_mu_w, config.retrace_lambda)

@@ -35,11 +35,11 @@ import jax.numpy as jnp
 from flax import struct
 
 from anstep_jax import buffer as buffer_lib
-from anstep_jax import targets as targets_lib
 from anstep_jax.agents.common import (
     TargetParams,
     Trainer,
     chunk_metrics,
+    discrete_retrace,
     learn_if,
     linear_schedule,
     n_distribution,
@@ -257,21 +257,11 @@ def make_trainer(config: TabularConfig, window: int | None = None) -> Trainer:
 
     def retrace_target(q, buf, win):
         obs_w = buffer_lib.gather_window(buf, win, "obs")
-        act_w = buffer_lib.gather_window(buf, win, "action")
-        log_mu_w = buffer_lib.gather_window(buf, win, "log_mu")
         boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
         q_w = table.q_values(q, obs_w)  # [B, T, A]
         pi_w = epsilon_greedy_probs(q_w, config.target_epsilon)
-        v_w = jnp.sum(pi_w * q_w, axis=-1)
-        v_boot = table.value(q, boot_obs)
-        k = jnp.arange(window)[None, :]
-        v_shift = jnp.concatenate([v_w[:, 1:], jnp.zeros_like(v_w[:, :1])], axis=1)
-        v_next = jnp.where(k == (win.n - 1)[:, None], v_boot[:, None], v_shift)
-        q_taken = jnp.take_along_axis(q_w, act_w[..., None], axis=-1)[..., 0]
-        log_pi = jnp.log(jnp.take_along_axis(pi_w, act_w[..., None], axis=-1)[..., 0] + 1e-12)
-        traces = targets_lib.retrace_coefficients(log_pi, log_mu_w, config.retrace_lambda)
-        return targets_lib.retrace_return(q_taken, v_next, win.reward,
-                                          buffer_lib.discounts(win, config.gamma), traces, win.n)
+        return discrete_retrace(q_w, pi_w, table.value(q, boot_obs), buf, win, config.gamma,
+                                config.retrace_lambda)
 
     compute_target = retrace_target if is_retrace else nstep_target
 
