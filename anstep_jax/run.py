@@ -225,6 +225,16 @@ def restore_checkpoint(run_dir: Path | str, step: int | None = None, abstract_st
         manager.close()
 
 
+def no_learning_warning(config, planned_steps: int) -> str | None:
+    """A warning line where ``learning_starts`` leaves no env step to learn on (a scaled-down
+    command that kept the default ``learning_starts``, say); None otherwise."""
+    starts = getattr(config, "learning_starts", None)
+    if starts is None or starts < planned_steps:
+        return None
+    return (f"warning: --learning-starts {starts:,} >= the run's {planned_steps:,} env steps per seed: "
+            "no learner update will run (lower --learning-starts, or --set learning_starts=N)")
+
+
 def batch_rows(first_seed: int, num_seeds: int, variants: list[Variant]):
     """``(keys, batched TargetParams, seed of each row, label of each row)`` of a run's program:
     row ``r`` is seed ``first_seed + r % num_seeds`` of variant ``r // num_seeds``."""
@@ -716,6 +726,9 @@ def run(
                 "was changed: --overwrite starts the run again")
     check_memory(trainer, rows_n, place, log)
     planned = trainer.num_chunks * trainer.steps_per_chunk
+    warning = no_learning_warning(config, planned)
+    if warning and writer:
+        log(warning)
     if planned != config.steps and writer:
         log(f"note: the run takes {planned:,} env steps per seed, --steps {config.steps:,} rounded up "
             f"to whole evaluation chunks ({trainer.num_chunks} x {trainer.steps_per_chunk:,})")

@@ -9,10 +9,17 @@ A fourth argument PART puts the run in ``<task>/<part>/``: a task whose variants
 programs (Retrace is its own; more seeds of a cell, run later, are another) keeps one subdirectory
 per program, and ``make results`` merges their variants and pools a variant's seeds across them
 (a seed of one variant in two programs is an error).
+
+Collecting over a task that already holds a *different* run's metrics.csv is refused (exit 2,
+nothing copied) unless ``--overwrite`` says so; collecting the same run again is fine.
+``--results DIR`` collects elsewhere than the committed ``docs/results`` (``make_results.py
+--results DIR`` reads it), for trying this on a run of your own.
 """
 
 from __future__ import annotations
 
+import argparse
+import filecmp
 import shutil
 import sys
 from pathlib import Path
@@ -21,21 +28,31 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if len(argv) not in (3, 4):
-        print("usage: collect.py RUN_DIR SUITE TASK [PART]", file=sys.stderr)
-        return 2
-    run_dir, suite, task = Path(argv[0]), argv[1], argv[2]
-    for name in argv[1:]:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run_dir")
+    ap.add_argument("suite")
+    ap.add_argument("task")
+    ap.add_argument("part", nargs="?")
+    ap.add_argument("--results", help="where the suites live (default: the repository's docs/results)")
+    ap.add_argument("--overwrite", action="store_true", help="replace a different run already collected there")
+    args = ap.parse_args(argv)
+    run_dir = Path(args.run_dir)
+    for name in [args.suite, args.task] + ([args.part] if args.part is not None else []):
         if not name or name in (".", "..") or "/" in name or "\\" in name:
             print(f"collect: error: SUITE, TASK and PART must be plain names, got {name!r}", file=sys.stderr)
             return 2
     if not (run_dir / "metrics.csv").is_file():
         print(f"collect: error: {run_dir} has no metrics.csv", file=sys.stderr)
         return 2
-    dest = ROOT / "docs" / "results" / suite / task
-    if len(argv) == 4:
-        dest = dest / argv[3]
+    dest = Path(args.results) if args.results else ROOT / "docs" / "results"
+    dest = dest / args.suite / args.task
+    if args.part is not None:
+        dest = dest / args.part
+    held = dest / "metrics.csv"
+    if held.is_file() and not args.overwrite and not filecmp.cmp(held, run_dir / "metrics.csv", shallow=False):
+        print(f"collect: error: {dest} already holds another run's metrics.csv; --overwrite replaces it "
+              "(git keeps a committed one), or collect under another SUITE/TASK/PART", file=sys.stderr)
+        return 2
     dest.mkdir(parents=True, exist_ok=True)
     for name in ("metrics.csv", "summary.json", "config.json"):
         if (run_dir / name).exists():

@@ -138,3 +138,11 @@ def test_load_run_restores_the_trainers_state_and_continues_the_run_exactly(tmp_
                                   np.float32([r["eval_return"] for r in written]))
     with pytest.raises(FileNotFoundError, match="not a run directory"):
         run_lib.load_run(tmp_path / "typo")
+
+
+def test_a_run_that_cannot_learn_is_warned_about():
+    from anstep_jax import run as run_lib
+
+    cfg = tabular.TabularConfig(**{**SMALL, "learning_starts": 5_000})
+    assert "no learner update will run" in run_lib.no_learning_warning(cfg, 2_000)
+    assert run_lib.no_learning_warning(tabular.TabularConfig(**SMALL), 2_000) is None
