@@ -25,14 +25,16 @@ def merge_curves(run_dirs) -> dict[str, dict[int, dict[int, float]]]:
     seeds of a cell, run later as a program of their own). A seed of one variant in two runs is an
     error: the runs would be counted twice."""
     out: dict[str, dict[int, dict[int, float]]] = {}
+    came_from: dict[tuple[str, int], Path] = {}
     for run_dir in run_dirs:
         for variant, seeds in read_curves(run_dir).items():
             pooled = out.setdefault(variant, {})
             twice = sorted(set(pooled) & set(seeds))
             if twice:
                 raise ValueError(f"variant {variant!r} has seed {twice[0]} in two programs "
-                                 f"({Path(run_dir)} and another)")
+                                 f"({came_from[variant, twice[0]]} and {Path(run_dir)})")
             pooled.update(seeds)
+            came_from.update({(variant, seed): Path(run_dir) for seed in seeds})
     return out
 
 

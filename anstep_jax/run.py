@@ -200,7 +200,7 @@ def restore_checkpoint(run_dir: Path | str, step: int | None = None, abstract_st
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").is_file() and not (run_dir / "checkpoints").is_dir():
         raise FileNotFoundError(f"{run_dir} is not a run directory (no config.json, no checkpoints/)")
-    manager = checkpoint_manager(run_dir, read_only=True)
+    manager = _quiet_reader(run_dir)
     try:
         have = sorted(manager.all_steps())
         if not have:
@@ -213,7 +213,8 @@ def restore_checkpoint(run_dir: Path | str, step: int | None = None, abstract_st
         else:
             args = ocp.args.StandardRestore(without_empty(abstract_state))
         try:
-            state = manager.restore(step, args=args)
+            with _without_missing_metadata_warning():
+                state = manager.restore(step, args=args)
             return (state if abstract_state is None else with_empty(state, abstract_state)), int(step)
         except ValueError:
             meta = sharding.checkpoint_metadata(run_dir, step)
@@ -348,6 +349,25 @@ def _quiet_reader(run_dir: Path):
         return checkpoint_manager(run_dir, read_only=True)
     finally:
         absl_logger.setLevel(level)
+
+
+@contextlib.contextmanager
+def _without_missing_metadata_warning():
+    """Drop orbax's "Metadata file does not exist" warning, logged on restoring a checkpoint whose
+    item has no ``_CHECKPOINT_METADATA`` (ours: saved with ``StandardSave``), which it restores
+    all the same; every other record passes."""
+    import logging
+
+    class _Drop(logging.Filter):
+        def filter(self, record):
+            return "Metadata file does not exist" not in record.getMessage()
+
+    drop, absl_logger = _Drop(), logging.getLogger("absl")
+    absl_logger.addFilter(drop)
+    try:
+        yield
+    finally:
+        absl_logger.removeFilter(drop)
 
 
 def _quiet_closed_event_loop() -> None:
@@ -765,7 +785,7 @@ def run(
         for candidate in saved:  # the newest that restores; an older one is just as exact
             reader = _quiet_reader(out)  # a fresh one each: a failed restore taints a manager
             try:
-                with _stderr_kept_on_success():
+                with _stderr_kept_on_success(), _without_missing_metadata_warning():
                     place.check_checkpoint_rows(out, candidate)
                     restored = reader.restore(candidate,
                                               args=ocp.args.StandardRestore(without_empty(abstract)))

@@ -154,8 +154,9 @@ def test_make_results_pools_the_seeds_of_a_variant_run_as_two_programs(tmp_path)
     assert "| adaptive | 4 | 200 | 5.00 |" in out, out
     assert "adaptive, n=1 (seeds 0, 1): wall 11 s" in out and "adaptive, n=1 (seeds 2, 3): wall 22 s" in out
     (later / "metrics.csv").write_text((task / "metrics.csv").read_text())  # seeds 0, 1 again
-    with pytest.raises(SystemExit, match="seed 0 in two programs"):
+    with pytest.raises(SystemExit, match="seed 0 in two programs") as e:
         make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)])
+    assert str(task) in str(e.value) and str(later) in str(e.value)  # both programs named
 
 
 def test_make_results_reports_each_adaptive_variant_of_a_grid(tmp_path):

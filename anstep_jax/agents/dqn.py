@@ -46,7 +46,7 @@ from anstep_jax.config import ConfigError, RunConfig, _f
 
 @dataclass(frozen=True)
 class DQNConfig(RunConfig):
-    env: str = _f("CartPole-v1", "gymnax env id (MinAtar, CartPole-v1, Acrobot-v1)")
+    env: str = _f("CartPole-v1", "gymnax env id (the five MinAtar games, CartPole-v1, Acrobot-v1, MountainCar-v0)")
     n_max: int = _f(8, "largest n of the adaptive target (paper Eq. 7)")
     decay: float = _f(0.25, "adaptive decay d (see --decay-unit)")
     decay_unit: str = _f("buffer", "unit of --decay: learner updates, or a fraction of the "
