@@ -68,7 +68,26 @@ SWIMMER_XML = """
 """
 
 
+def _import_mjx_quietly() -> None:
+    """Import ``mujoco.mjx`` (which brax's MJX pipeline loads) without the "Failed to import warp"
+    and "Failed to import mujoco_warp" lines it prints on stdout where the optional Warp backend is
+    absent (we use MJX's JAX backend); anything else it prints is passed on."""
+    import contextlib
+    import io
+    import sys
+
+    if "mujoco.mjx" in sys.modules:
+        return
+    held = io.StringIO()
+    with contextlib.redirect_stdout(held):
+        import mujoco.mjx  # noqa: F401
+    for line in held.getvalue().splitlines():
+        if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
+            print(line)
+
+
 def _gym_swimmer_cls():
+    _import_mjx_quietly()
     from brax.envs.base import PipelineEnv, State
     from brax.io import mjcf
 
@@ -128,6 +147,7 @@ def make_brax_env(name: str, **kw):
     """The raw brax env (MJX backend) for ``name``; ``swimmer`` is :class:`GymSwimmer`."""
     if name == "swimmer":
         return _gym_swimmer_cls()(**kw)
+    _import_mjx_quietly()
     import brax.envs
 
     kw.setdefault("backend", "mjx")

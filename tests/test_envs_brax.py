@@ -146,3 +146,15 @@ def test_env_state_checkpoints_despite_zero_size_leaves(tmp_path):
     for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(back), strict=True):
         assert a.shape == b.shape and a.dtype == b.dtype
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_making_an_mjx_env_prints_no_warp_noise():
+    """mujoco.mjx prints "Failed to import warp" on stdout where Warp is absent (it would land in
+    the middle of a run's results table); building an env drops those lines."""
+    import subprocess
+    import sys
+
+    code = "from anstep_jax import envs_brax; print(envs_brax.make_brax_env('hopper').action_size)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "3"
