@@ -44,6 +44,9 @@
 #   seeds_sac     ~360 s  issue 5: 8 seeds of SAC n = 1 in one program against one seed (the 1.5x goal),
 #                         one timed 128k-step chunk each of sac_halfcheetah_8seeds.yaml at brax's setting;
 #                         its "min per game" column is the 8-seed 1M-step run's time (the 5-minute goal)
+#   pooled_reset_sac ~330 s SAC n = 1, 8 seeds (sac_halfcheetah_8seeds.yaml), reset_every 0 against 16:
+#                         the adapter's per-step reset (an mjx.forward for every env) against pooled
+#                         starts; the simulator alone ran 0.87-0.88x the raw brax step with it (session 9)
 # (Session 9 ran dqn_cartpole, base and dqn_breakout; overlap aborted in XLA's compiler with the
 # stream annotation, which is now opt-in: --update-stream.)
 # PARTS="overlap base" picks and orders them.
@@ -55,7 +58,7 @@ part() {  # part NAME ESTIMATE_S COMMAND...: run COMMAND with T (seconds it may 
   if [ "$(left)" -lt "$need" ]; then echo "== $name skipped: needs ~${need} s, $(left) s left"; return; fi
   echo "== $name ($(left) s left)"; T=$(( $(left) - 5 )) "$@"
 }
-ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac concurrent_sac seeds_sac"
+ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac concurrent_sac seeds_sac pooled_reset_sac"
 for p in ${PARTS:-$ALL}; do  # every name checked before anything runs
   case " $ALL " in *" $p "*) ;; *) echo "unknown part $p (parts: $ALL)"; exit 2 ;; esac
 done
@@ -81,6 +84,7 @@ for p in ${PARTS:-$ALL}; do
     precision_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --field matmul_precision --values default,highest --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/precision_sac > $OUT/precision_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_sac.log' ;;
     concurrent_sac) part $p 380 bash -c 'timeout $T python benchmarks/bench_concurrent.py --configs experiments/configs/sac_hopper.yaml,experiments/configs/sac_walker2d.yaml,experiments/configs/sac_ant.yaml --set episode_length=100 --chunk-steps 12800 --alone-s 30 --together-s 90 --full-steps 1024000 --ready-timeout 300 --out $OUT/concurrent_sac > $OUT/concurrent_sac.log 2>&1; echo "  rc=$?"; tail -n 8 $OUT/concurrent_sac.log' ;;
     seeds_sac) part $p 360 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field seeds --values 1,8 --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/seeds_sac > $OUT/seeds_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/seeds_sac.log' ;;
+    pooled_reset_sac) part $p 330 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field reset_every --values 0,16 --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/pooled_reset_sac > $OUT/pooled_reset_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/pooled_reset_sac.log' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
   esac
 done
