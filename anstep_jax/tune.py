@@ -36,12 +36,25 @@ from anstep_jax.plotting import area_under_curve
 @dataclass(frozen=True)
 class SearchSpace:
     """``n_max`` integer in ``[n_max_low, n_max_high]``, ``d`` log-uniform in ``[d_low, d_high]``
-    (in the config's ``decay_unit``)."""
+    (in the config's ``decay_unit``; the default ranges are in buffer spans: see
+    :func:`searched_in_buffer_spans`)."""
 
     n_max_low: int = 1
     n_max_high: int = 32
     d_low: float = 0.01
     d_high: float = 2.0
+
+
+def searched_in_buffer_spans(config):
+    """``(config, note)``: the default ranges of d are fractions of the buffer's age span
+    (``decay_unit="buffer"``); a config counting d in learner updates (SAC's default) would search
+    d in [0.01, 2] *updates*, n = 1 for all but the freshest data. Such a config is switched to
+    buffer spans, with a note saying so; ``note`` is None where nothing changed."""
+    if config.decay_unit == "buffer":
+        return config, None
+    return replace(config, decay_unit="buffer"), (
+        f"note: d is searched in buffer spans (the default range; the config counts d in "
+        f"{config.decay_unit}): give --d-range LOW,HIGH to search in {config.decay_unit}")
 
 
 def objective_value(eval_returns, final_weight: float) -> float:

@@ -41,7 +41,7 @@ def main(argv=None):
         model, params = pipeline.model_and_params(cfg, state)
         terms, decs[agent], h = pipeline.measure_decomposition(
             model, params, state.buffer, state.update_count, settings)
-        r, fit = pipeline.nstar_table(decs[agent], agent)
+        r, fit = pipeline.nstar_table(decs[agent], agent, window=settings.window)
         rows += r
         summaries[agent] = dict(
             agent=agent, quick=args.quick, steps=cfg.steps, updates=int(state.update_count),

@@ -24,6 +24,7 @@ import argparse
 import csv
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -114,6 +115,10 @@ def main(argv=None):
         space = dataclasses.replace(space, n_max_low=n_range[0], n_max_high=n_range[1])
     if d_range:
         space = dataclasses.replace(space, d_low=d_range[0], d_high=d_range[1])
+    else:  # the default ranges are buffer spans, whatever unit the config counts d in
+        config, note = tune.searched_in_buffer_spans(config)
+        if note:
+            print(note, file=sys.stderr)
     if any(not 1 <= n <= space.n_max_high for n in fixed_ns):  # the program's window is n_max_high
         p.error(f"--compare-fixed values must lie in [1, {space.n_max_high}] (the largest n_max searched)")
     try:  # the task as the trials run it, checked before anything is compiled or written

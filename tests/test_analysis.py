@@ -299,6 +299,29 @@ def test_fit_recovers_eq7_from_rounded_data(n_max, d):
     np.testing.assert_array_equal(n, np.asarray(targets.adaptive_n(jnp.asarray(p), int(n_max), d)))
 
 
+def test_fit_of_a_step_from_n_max_to_one_is_bounded_and_flagged():
+    """Ages start above 0, so a step from n* = N to n* = 1 fits exactly with d just above the
+    youngest age and an n_max without limit (it overflowed float64 once): flagged as
+    extrapolated; with the window as the bound, n_max stays N and the fit says so."""
+    free = fits.fit_adaptive_n([1000, 2000, 3000], [128, 1, 1])
+    assert free["n_max"] > 1e6 and free["n_max_extrapolated"] and not free["n_max_at_bound"]
+    assert math.isfinite(fits.fit_adaptive_n([3565.3, 46465, 64990], [92, 1, 1])["n_max"])  # no overflow
+    bounded = fits.fit_adaptive_n([1000, 2000, 3000], [128, 1, 1], n_max_bound=128)
+    assert bounded["n_max"] == pytest.approx(128) and bounded["n_max_at_bound"]
+    assert not bounded["n_max_extrapolated"] and math.isfinite(bounded["d"])
+    # a bound that does not bind changes nothing
+    p = np.linspace(0, 6000, 25)
+    n = fits.eq7(p, 64.0, 3000.0, rounded=True)
+    assert fits.fit_adaptive_n(p, n, n_max_bound=128) == fits.fit_adaptive_n(p, n)
+    # every n* = 1: every d fits, so there is no d to report
+    ones = fits.fit_adaptive_n(p, np.ones_like(p))
+    assert ones["n_max"] == 1.0 and math.isnan(ones["d"])
+    # a decay faster than the search allows pins d at the lower end, flagged
+    q = np.linspace(0, 4000, 25)
+    low = fits.fit_adaptive_n(q, fits.eq7(q, 32.0, 1000.0, rounded=True), d_bounds=(2500.0, 1e6))
+    assert low["d_at_lower_bound"] and not low["d_at_bound"] and low["d"] == pytest.approx(2500.0, rel=0.02)
+
+
 def test_fit_flags_unidentified_decay():
     p = np.linspace(0, 100, 10)
     f = fits.fit_adaptive_n(p, np.full(10, 32.0))

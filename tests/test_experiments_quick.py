@@ -158,3 +158,16 @@ def test_figure_scripts_keep_earlier_results_unless_overwrite(tmp_path, capsys):
     assert "pass --overwrite to replace them" in capsys.readouterr().err
     assert (out / "fig2_summary.json").read_text() == '{"earlier": true}'
     assert sorted(p.name for p in out.iterdir()) == ["fig2_summary.json"]
+
+
+def test_tpe_default_d_range_is_in_buffer_spans_whatever_the_configs_unit():
+    """SAC counts d in learner updates by default; the search's default d range (0.01-2) is in
+    buffer spans, so such a config is searched in buffer spans, and said so."""
+    from anstep_jax import tune
+    from anstep_jax.agents import sac
+
+    config, note = tune.searched_in_buffer_spans(sac.SACConfig())
+    assert config.decay_unit == "buffer" and "--d-range" in note
+    assert tune.decay_to_updates(config, 0.5) > 1000  # half a buffer span, not half an update
+    same, none = tune.searched_in_buffer_spans(config)
+    assert same is config and none is None

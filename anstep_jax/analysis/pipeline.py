@@ -132,12 +132,14 @@ def decomposition_rows(dec, grid, agent: str) -> list[dict]:
     return rows
 
 
-def nstar_table(dec, agent: str) -> tuple[list[dict], dict]:
-    """n*(p) per bucket (paper Eq. 5) and the Eq. 7 fit; rows and the fit dict."""
+def nstar_table(dec, agent: str, window: int | None = None) -> tuple[list[dict], dict]:
+    """n*(p) per bucket (paper Eq. 5) and the Eq. 7 fit; rows and the fit dict. ``window`` (N,
+    the largest n measured) bounds the fit's n_max: n* cannot exceed it, and without the bound a
+    step from n* = N to 1 fits with an n_max that grows without limit (``fits.fit_adaptive_n``)."""
     total = dec["total_all"]
     nstar = dec_lib.n_star(total["mean"])
     ages = total["age"]
-    fit = fits.fit_adaptive_n(ages, nstar)
+    fit = fits.fit_adaptive_n(ages, nstar, n_max_bound=window)
     rows = []
     for b in range(len(nstar)):
         if not np.isfinite(nstar[b]):
