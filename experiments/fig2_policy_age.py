@@ -12,6 +12,7 @@ Writes fig2_policy_age.png, fig2_policy_age.csv and fig2_summary.json.
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -36,6 +37,10 @@ def main(argv=None):
         r, fit = pipeline.divergence_table(model, params, state.buffer, state.update_count,
                                            settings, agent)
         rows += r
+        if fit["infinite_samples"]:
+            print(f"{agent}: {fit['infinite_samples']} of {fit['samples']} samples have pi(a|s) = 0 for "
+                  "their stored action (|log pi - log mu| infinite); the buckets and fits leave them out",
+                  file=sys.stderr)
         summaries[agent] = dict(agent=agent, quick=args.quick, steps=cfg.steps,
                                 updates=int(state.update_count),
                                 final_eval_return=float(metrics["eval_return"][-1]), **fit,

@@ -266,6 +266,21 @@ def test_policy_divergence_zero_for_fresh_identical_policy():
     assert np.all(np.asarray(out["age"]) == 0)
 
 
+def test_divergence_table_counts_samples_a_greedy_target_cannot_take():
+    """With target_epsilon 0 the target policy is greedy: a stored exploratory action has
+    pi(a|s) = 0 and an infinite |log pi - log mu|. The table keeps finite buckets and fits and
+    says how many samples it left out (fig2 prints it)."""
+    cfg = tabular.TabularConfig(steps=2_000, eval_every=2_000, buffer_size=2_000, num_envs=2, batch_size=16,
+                                learning_starts=100, n_max=4, eval_episodes=1, target_epsilon=0.0)
+    state, _ = jax.jit(tabular.make_trainer(cfg).train)(jax.random.PRNGKey(0))
+    settings = pipeline.AnalysisSettings(divergence_batch=512, num_buckets=4)
+    rows, fit = pipeline.divergence_table(interfaces.tabular_model(cfg), state.q, state.buffer,
+                                          state.update_count, settings, "tabular")
+    assert 0 < fit["infinite_samples"] < fit["samples"] == 512
+    assert rows and all(math.isfinite(r["abs_log_ratio"]) for r in rows)
+    assert math.isfinite(fit["bucket_fit"]["slope"])
+
+
 # ------------------------------------------------------------------------------ statistics and fits
 def test_bucket_stats_and_n_star():
     ages = np.array([0, 1, 2, 10, 11, 12])

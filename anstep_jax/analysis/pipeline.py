@@ -160,15 +160,22 @@ def divergence_table(model, params, buf, update_count, settings: AnalysisSetting
         model, params, buf, update_count, jax.random.PRNGKey(settings.seed + 1),
         batch_size=settings.divergence_batch))
     edges = dec_lib.age_edges(out["age"], max(settings.num_buckets, 10))
-    stats = dec_lib.bucket_stats(out["age"], out["abs_log_ratio"], edges)
+    # pi(a|s) = 0 for a stored action (a greedy target, target_epsilon 0) makes |log pi - log mu|
+    # infinite: off-policy without bound, which no mean or fit can hold. The buckets and fits use
+    # the finite samples; each row and the summary count the others.
+    finite = np.isfinite(out["abs_log_ratio"])
+    stats = dec_lib.bucket_stats(out["age"][finite], out["abs_log_ratio"][finite], edges)
+    all_counts = dec_lib.bucket_stats(out["age"], np.zeros_like(out["abs_log_ratio"]), edges)["count"]
     ok = stats["count"] > 0
     fit_b = fits.linear_fit(stats["age"][ok], stats["mean"][ok])
-    fit_s = fits.linear_fit(out["age"], out["abs_log_ratio"])
+    fit_s = fits.linear_fit(out["age"][finite], out["abs_log_ratio"][finite])
     rows = [dict(agent=agent, bucket=b, age=stats["age"][b], count=int(stats["count"][b]),
+                 infinite=int(all_counts[b] - stats["count"][b]),
                  abs_log_ratio=stats["mean"][b], abs_log_ratio_se=stats["se"][b],
                  fit=fit_b["slope"] * stats["age"][b] + fit_b["intercept"])
             for b in range(len(stats["count"])) if stats["count"][b] > 0]
-    return rows, dict(bucket_fit=fit_b, sample_fit=fit_s)
+    return rows, dict(bucket_fit=fit_b, sample_fit=fit_s, infinite_samples=int(np.sum(~finite)),
+                      samples=int(out["abs_log_ratio"].size))
 
 
 def figure_parser(doc: str, out_default: str):
