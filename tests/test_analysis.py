@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from anstep_jax import buffer as buffer_lib
 from anstep_jax import targets
 from anstep_jax.agents import tabular
 from anstep_jax.analysis import decomposition as D
@@ -222,6 +223,59 @@ def test_state_fields_are_read_by_name(snapshot):
         np.testing.assert_array_equal(named[name], base[name], err_msg=name)
     with pytest.raises(KeyError, match="env_state"):
         pipeline.measure_decomposition(model, state.q, buf, state.update_count, settings)
+
+
+def test_error_terms_on_a_wrapped_replay_with_a_truncation_equal_the_exact_chain():
+    """Paper Eqs. 1-3 per sample on the chain, whose values are known exactly: a one-lane replay
+    that has wrapped (16 steps into 12 slots), with a truncation inside some windows and windows
+    cut by the write head. Total = stored rewards + gamma^n V_Q(s_n) - q, off-policy = stored
+    rewards + gamma^n v_pi(s_n) - q, approx = pi's own rollout from (s, a) + gamma^n V_Q - q,
+    each with the effective n (clipped at the truncation and the head)."""
+    gamma, capacity, window, grid = 0.9, 12, 4, (1, 2, 3, 4)
+    model = chain_model(gamma)
+    example = dict(obs=jnp.float32(0), next_obs=jnp.float32(0), action=jnp.int32(0), reward=jnp.float32(0),
+                   terminated=jnp.bool_(False), truncated=jnp.bool_(False), log_mu=jnp.float32(0),
+                   env_state=jnp.float32(0), next_env_state=jnp.float32(0))
+    buf = buffer_lib.init(example, 1, capacity)
+    actions = [1, 0, 1, 1, 0, 0, 1, 0, 0, 1, 0, 1, 1, 0, 1, 0]
+    truncated = [t == 4 for t in range(len(actions))]
+    x, written = 0.0, []
+    for t, (a, tr) in enumerate(zip(actions, truncated, strict=True)):
+        nx = x + 1 + a
+        buf = buffer_lib.add(buf, dict(
+            obs=jnp.array([x]), next_obs=jnp.array([nx]), action=jnp.array([a], jnp.int32),
+            reward=jnp.array([x]), terminated=jnp.array([False]), truncated=jnp.array([tr]),
+            log_mu=jnp.array([0.0]), env_state=jnp.array([x]), next_env_state=jnp.array([nx])), jnp.int32(3 * t))
+        written.append((x, a, nx, tr, 3 * t))
+        x = 0.0 if tr else nx
+    now = 3 * len(actions)
+    h = G.horizon(gamma, 1e-9)
+    terms = jax.tree.map(np.asarray, D.error_terms(model, None, buf, jnp.int32(now), jax.random.PRNGKey(0),
+                                                   batch_size=64, window=window, grid=grid, h=h, k=2))
+    live = written[-capacity:]
+    for b in range(64):
+        i = next(i for i, w in enumerate(live) if now - w[4] == int(terms["age"][b]))
+        x0, a0 = live[i][0], live[i][1]
+        q = exact_chain_q(x0, a0, gamma, h)
+        for j, n in enumerate(grid):
+            steps = []
+            for w in live[i:]:
+                if len(steps) == n:
+                    break
+                steps.append(w)
+                if w[3]:
+                    break
+            ne = len(steps)
+            stored = sum(gamma**k * w[0] for k, w in enumerate(steps))
+            s_n = steps[-1][2]
+            fresh = [x0 + k + (a0 if k > 0 else 0) for k in range(ne + 1)]  # a0, then pi's a = 0
+            want = dict(total=stored + gamma**ne * (-s_n) - q,
+                        offpolicy=stored + gamma**ne * exact_chain_q(s_n, 0, gamma, h) - q,
+                        approx=sum(gamma**k * fresh[k] for k in range(ne)) + gamma**ne * (-fresh[ne]) - q,
+                        n_eff=ne)
+            for name, value in want.items():
+                assert terms[name][b, j] == pytest.approx(value, abs=1e-3), (b, n, name)
+    assert {int(m) for m in terms["max_n"]} == {1, 4}  # the truncation and the head cut some windows
 
 
 def test_residual_matches_paper_formula_on_chain_with_exact_values():
