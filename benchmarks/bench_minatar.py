@@ -24,7 +24,10 @@ the real run pays between evaluations).  Reported: env steps/s over all rows, an
         --only n=1 --field seeds --values 1,8 --chunk-steps 128000 --chunks 1 \
         --full-steps 1024000 --out DIR          # 8 seeds in one program against one seed
 
-With ``--field seeds`` the rows differ between settings: compare the wall time per chunk
+``--set FIELD=VALUE`` changes a field of every setting: a GPU part can be checked end to end on a
+CPU first (``--set num_envs=4 --set episode_length=50 --set batch_size=16 --set buffer_size=1024
+--set learning_starts=64 --set updates_per_iter=1 --set hidden=16 --set eval_episodes=2
+--chunk-steps 400``). With ``--field seeds`` the rows differ between settings: compare the wall time per chunk
 (``chunk_s``; 8 seeds within 1.5x of one is issue 5's goal), not the env steps/s over all rows.
 
 ``index_barrier`` is not a config field: ``off`` builds the program with ``buffer._take`` as it
@@ -129,6 +132,8 @@ def main(argv=None) -> int:
     ap.add_argument("--chunks", type=int, default=2, help="timed chunks per setting")
     ap.add_argument("--full-steps", type=int, default=5_000_000, help="steps per row of the full run")
     ap.add_argument("--only", help="comma list of the file's variant labels to run (default: all)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="change a config field of every setting (repeatable), e.g. for a small CPU check")
     ap.add_argument("--quick", action="store_true", help="tiny sizes for a CPU check")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
@@ -145,7 +150,7 @@ def main(argv=None) -> int:
         else:
             values = [sweep.parse_value(v, f"--values {v!r}") for v in a.values.split(",")]
         chunk_steps = min(a.chunk_steps, 2_000) if a.quick else a.chunk_steps
-        common = dict(QUICK if a.quick else {}, eval_every=chunk_steps,
+        common = dict(QUICK if a.quick else {}, **sweep.parse_sets(a.set), eval_every=chunk_steps,
                       steps=chunk_steps * (a.chunks + 1), out=str(Path(a.out) / "unused"))
         # Validate every setting before compiling any.
         for v in values:

@@ -72,7 +72,7 @@ def test_bench_minatar_one_variant_over_seed_counts(tmp_path, capsys):
     cfg = str(ROOT / "experiments" / "configs" / "cartpole.yaml")
     bench = load("bench_minatar")
     assert bench.main(["--config", cfg, "--quick", "--only", "n=1", "--field", "seeds", "--values", "1,2",
-                       "--chunk-steps", "600", "--chunks", "1", "--out", str(tmp_path)]) == 0
+                       "--chunk-steps", "600", "--chunks", "1", "--set", "batch_size=16", "--out", str(tmp_path)]) == 0
     rows = json.loads((tmp_path / "bench_minatar.json").read_text())["rows"]
     assert [(r["value"], r["rows"]) for r in rows] == [("1", 1), ("2", 2)]
     out = capsys.readouterr().out
@@ -80,6 +80,8 @@ def test_bench_minatar_one_variant_over_seed_counts(tmp_path, capsys):
     assert bench.main(["--config", cfg, "--quick", "--only", "n=5", "--field", "seeds", "--values", "1,2",
                        "--out", str(tmp_path / "never")]) == 2
     assert "no variant 'n=5'" in capsys.readouterr().err
+    assert bench.main(["--config", cfg, "--quick", "--set", "nope=1", "--out", str(tmp_path / "never")]) == 2
+    assert "nope" in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
 
 
