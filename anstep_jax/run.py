@@ -200,14 +200,9 @@ def restore_checkpoint(run_dir: Path | str, step: int | None = None, abstract_st
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").is_file() and not (run_dir / "checkpoints").is_dir():
         raise FileNotFoundError(f"{run_dir} is not a run directory (no config.json, no checkpoints/)")
+    step = _checkpoint_step(run_dir, step)
     manager = _quiet_reader(run_dir)
     try:
-        have = sorted(manager.all_steps())
-        if not have:
-            raise FileNotFoundError(f"{run_dir} has no checkpoint yet (the run stopped before its first)")
-        step = have[-1] if step is None else step
-        if step not in have:
-            raise FileNotFoundError(f"{run_dir} has no checkpoint {step} (it has {', '.join(map(str, have))})")
         if abstract_state is None:
             args = ocp.args.StandardRestore()
         else:
@@ -290,10 +285,39 @@ def load_run(run_dir: Path | str, step: int | None = None) -> LoadedRun:
     variants = [Variant(v["label"], TargetParams(n_max=jnp.int32(v["n_max"]), decay=jnp.float32(float(v["decay"]))))
                 for v in record["variants"]]
     keys, batch, seed_of, label_of = batch_rows(config.seed, config.seeds, variants)
-    abstract = jax.eval_shape(jax.vmap(trainer.init), keys, batch)
+    step = _checkpoint_step(run_dir, step)
+    # A run sharded over several devices saved its rows padded to a multiple of them (copies of
+    # the last row, sharding.py): restore that many onto this process's first device, keep the real.
+    meta = sharding.checkpoint_metadata(run_dir, step)
+    shapes = [tuple(m.shape) for m in jax.tree.leaves(meta) if getattr(m, "shape", None)] if meta else []
+    rows, saved_rows = len(seed_of), int(shapes[0][0]) if shapes else len(seed_of)
+    if saved_rows < rows:
+        raise ConfigError(f"{run_dir}/checkpoints/{step} holds {saved_rows} rows, its config.json {rows}")
+    padded = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], saved_rows - rows, axis=0)]),
+                          (keys, batch))
+    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device),
+                            jax.eval_shape(jax.vmap(trainer.init), *padded))
     state, step = restore_checkpoint(run_dir, step, abstract_state=abstract)
+    if saved_rows > rows:
+        state = jax.tree.map(lambda x: x[:rows], state)
     return LoadedRun(config=config, trainer=trainer, state=state, step=step, variants=batch,
                      labels=label_of, seeds=seed_of)
+
+
+def _checkpoint_step(run_dir: Path, step: int | None) -> int:
+    """``step`` (default: the latest) of a run's checkpoints; FileNotFoundError naming what is there."""
+    manager = _quiet_reader(run_dir)
+    try:
+        have = sorted(manager.all_steps())
+    finally:
+        manager.close()
+    if not have:
+        raise FileNotFoundError(f"{run_dir} has no checkpoint yet (the run stopped before its first)")
+    step = have[-1] if step is None else step
+    if step not in have:
+        raise FileNotFoundError(f"{run_dir} has no checkpoint {step} (it has {', '.join(map(str, have))})")
+    return step
 
 
 class _NoWriter:

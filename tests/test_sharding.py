@@ -167,6 +167,15 @@ def test_sharded_seeds_match_unsharded_and_resume(tmp_path):
     assert {np.asarray(x).shape[0] for x in jax.tree.leaves(s3)} == {4}  # padded rows are saved
     _assert_states_match(_final_state(one), s3, rows=3)
 
+    # 3) run.load_run brings a sharded, padded checkpoint back onto this process's one device as
+    #    the trainer's state, the real rows only
+    from anstep_jax import run as run_lib
+
+    loaded = run_lib.load_run(three)
+    assert loaded.seeds == [0, 1, 2] and {np.asarray(x).shape[0] for x in jax.tree.leaves(loaded.state)} == {3}
+    _assert_states_match(s3["params"], loaded.state.params, rows=3, exact=True)
+    assert {len(x.sharding.device_set) for x in jax.tree.leaves(run_lib.load_run(four).state)} == {1}
+
 
 def test_placement_rules():
     """Row layout rules, on a 4-device CPU, in a subprocess (cheap: no training)."""
