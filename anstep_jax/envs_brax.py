@@ -79,11 +79,13 @@ def _import_mjx_quietly() -> None:
     if "mujoco.mjx" in sys.modules:
         return
     held = io.StringIO()
-    with contextlib.redirect_stdout(held):
-        import mujoco.mjx  # noqa: F401
-    for line in held.getvalue().splitlines():
-        if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
-            print(line)
+    try:
+        with contextlib.redirect_stdout(held):
+            import mujoco.mjx  # noqa: F401
+    finally:  # what it printed reaches the user even if the import fails
+        for line in held.getvalue().splitlines():
+            if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
+                print(line)
 
 
 def _gym_swimmer_cls():

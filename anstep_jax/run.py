@@ -212,23 +212,27 @@ def restore_checkpoint(run_dir: Path | str, step: int | None = None, abstract_st
                 state = manager.restore(step, args=args)
             return (state if abstract_state is None else with_empty(state, abstract_state)), int(step)
         except ValueError:
-            meta = sharding.checkpoint_metadata(run_dir, step)
+            with _without_missing_metadata_warning():
+                meta = sharding.checkpoint_metadata(run_dir, step)
             if abstract_state is not None or meta is None:
                 raise
             target = sharding.abstract_from_metadata(meta)
-            return manager.restore(step, args=ocp.args.StandardRestore(target)), int(step)
+            with _without_missing_metadata_warning():
+                return manager.restore(step, args=ocp.args.StandardRestore(target)), int(step)
     finally:
         manager.close()
 
 
-def no_learning_warning(config, planned_steps: int) -> str | None:
-    """A warning line where ``learning_starts`` leaves no env step to learn on (a scaled-down
-    command that kept the default ``learning_starts``, say); None otherwise."""
-    starts = getattr(config, "learning_starts", None)
-    if starts is None or starts < planned_steps:
+def no_learning_warning(trainer: Trainer) -> str | None:
+    """A warning line where the run ends before its first learner update (a scaled-down command
+    that kept the default ``learning_starts``, say); None otherwise."""
+    iterations = trainer.num_chunks * (trainer.steps_per_chunk // max(getattr(trainer.config, "num_envs", 1), 1))
+    if trainer.learning_start_iter < iterations:
         return None
-    return (f"warning: --learning-starts {starts:,} >= the run's {planned_steps:,} env steps per seed: "
-            "no learner update will run (lower --learning-starts, or --set learning_starts=N)")
+    starts = getattr(trainer.config, "learning_starts", 0)
+    return (f"warning: --learning-starts {starts:,} leaves no learner update in the run's "
+            f"{trainer.num_chunks * trainer.steps_per_chunk:,} env steps per seed (lower "
+            "--learning-starts, or --set learning_starts=N)")
 
 
 def batch_rows(first_seed: int, num_seeds: int, variants: list[Variant]):
@@ -288,7 +292,8 @@ def load_run(run_dir: Path | str, step: int | None = None) -> LoadedRun:
     step = _checkpoint_step(run_dir, step)
     # A run sharded over several devices saved its rows padded to a multiple of them (copies of
     # the last row, sharding.py): restore that many onto this process's first device, keep the real.
-    meta = sharding.checkpoint_metadata(run_dir, step)
+    with _without_missing_metadata_warning():
+        meta = sharding.checkpoint_metadata(run_dir, step)
     shapes = [tuple(m.shape) for m in jax.tree.leaves(meta) if getattr(m, "shape", None)] if meta else []
     rows, saved_rows = len(seed_of), int(shapes[0][0]) if shapes else len(seed_of)
     if saved_rows < rows:
@@ -770,7 +775,7 @@ def run(
                 "was changed: --overwrite starts the run again")
     check_memory(trainer, rows_n, place, log)
     planned = trainer.num_chunks * trainer.steps_per_chunk
-    warning = no_learning_warning(config, planned)
+    warning = no_learning_warning(trainer)
     if warning and writer:
         log(warning)
     if planned != config.steps and writer:

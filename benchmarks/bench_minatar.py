@@ -150,7 +150,13 @@ def main(argv=None) -> int:
         else:
             values = [sweep.parse_value(v, f"--values {v!r}") for v in a.values.split(",")]
         chunk_steps = min(a.chunk_steps, 2_000) if a.quick else a.chunk_steps
-        common = dict(QUICK if a.quick else {}, **sweep.parse_sets(a.set), eval_every=chunk_steps,
+        sets = sweep.parse_sets(a.set)
+        ours = {"eval_every": "--chunk-steps", "steps": "--chunk-steps and --chunks", "out": "--out",
+                a.field: "--field/--values"}
+        taken = sorted(set(sets) & set(ours))
+        if taken:
+            raise ConfigError(f"--set {taken[0]}: the benchmark sets it ({ours[taken[0]]})")
+        common = dict(QUICK if a.quick else {}, **sets, eval_every=chunk_steps,
                       steps=chunk_steps * (a.chunks + 1), out=str(Path(a.out) / "unused"))
         # Validate every setting before compiling any.
         for v in values:

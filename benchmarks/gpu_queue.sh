@@ -43,7 +43,9 @@
 #                         iteration is brax's setting's)
 #   seeds_sac     ~360 s  issue 5: 8 seeds of SAC n = 1 in one program against one seed (the 1.5x goal),
 #                         one timed 128k-step chunk each of sac_halfcheetah_8seeds.yaml at brax's setting;
-#                         its "min per game" column is the 8-seed 1M-step run's time (the 5-minute goal)
+#                         its "min per game" column estimates the 8-seed 1M-step run at the chunk's rate
+#                         (the 5-minute goal; compile excluded, one lockstep evaluation per 128k steps
+#                         where the config has one per 256k)
 #   pooled_reset_sac ~330 s SAC n = 1, 8 seeds (sac_halfcheetah_8seeds.yaml), reset_every 0 against 16:
 #                         the adapter's per-step reset (an mjx.forward for every env) against pooled
 #                         starts; the simulator alone ran 0.87-0.88x the raw brax step with it (session 9)

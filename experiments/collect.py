@@ -10,8 +10,10 @@ programs (Retrace is its own; more seeds of a cell, run later, are another) keep
 per program, and ``make results`` merges their variants and pools a variant's seeds across them
 (a seed of one variant in two programs is an error).
 
-Collecting over a task that already holds a *different* run's metrics.csv is refused (exit 2,
-nothing copied) unless ``--overwrite`` says so; collecting the same run again is fine.
+Collecting over a task that already holds a run of *another* cell is refused (exit 2, nothing
+copied) unless ``--overwrite`` says so. A rerun of the same cell (the same agent, variants and
+config.json fields, up to those a resume may change: ``--out``, ``--keep``, ...) replaces it, as
+the "Regenerate" lines of ``experiments/configs/*.yaml`` expect.
 ``--results DIR`` collects elsewhere than the committed ``docs/results`` (``make_results.py
 --results DIR`` reads it), for trying this on a run of your own.
 """
@@ -20,11 +22,25 @@ from __future__ import annotations
 
 import argparse
 import filecmp
+import json
 import shutil
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cell(run_dir: Path):
+    """What makes a run the run of its cell: agent, variants, window and the config fields a resume
+    may not change (``run.RESUME_MAY_CHANGE``); None without a readable config.json."""
+    from anstep_jax.run import RESUME_MAY_CHANGE
+
+    try:
+        record = json.loads((run_dir / "config.json").read_text())
+    except (OSError, ValueError):
+        return None
+    config = {k: v for k, v in record.get("config", {}).items() if k not in RESUME_MAY_CHANGE}
+    return record.get("agent"), config, record.get("variants"), record.get("window")
 
 
 def main(argv=None) -> int:
@@ -49,9 +65,11 @@ def main(argv=None) -> int:
     if args.part is not None:
         dest = dest / args.part
     held = dest / "metrics.csv"
-    if held.is_file() and not args.overwrite and not filecmp.cmp(held, run_dir / "metrics.csv", shallow=False):
-        print(f"collect: error: {dest} already holds another run's metrics.csv; --overwrite replaces it "
-              "(git keeps a committed one), or collect under another SUITE/TASK/PART", file=sys.stderr)
+    if (held.is_file() and not args.overwrite and not filecmp.cmp(held, run_dir / "metrics.csv", shallow=False)
+            and (_cell(dest) is None or _cell(dest) != _cell(run_dir))):
+        print(f"collect: error: {dest} already holds a run of another cell (its config.json differs); "
+              "--overwrite replaces it (git keeps a committed one), or collect under another "
+              "SUITE/TASK/PART", file=sys.stderr)
         return 2
     dest.mkdir(parents=True, exist_ok=True)
     for name in ("metrics.csv", "summary.json", "config.json"):

@@ -82,6 +82,10 @@ def test_bench_minatar_one_variant_over_seed_counts(tmp_path, capsys):
     assert "no variant 'n=5'" in capsys.readouterr().err
     assert bench.main(["--config", cfg, "--quick", "--set", "nope=1", "--out", str(tmp_path / "never")]) == 2
     assert "nope" in capsys.readouterr().err
+    for taken in ("eval_every=500", "seeds=4"):  # set by --chunk-steps; by --field seeds
+        assert bench.main(["--config", cfg, "--quick", "--field", "seeds", "--values", "1,2", "--set", taken,
+                           "--out", str(tmp_path / "never")]) == 2
+        assert "the benchmark sets it" in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
 
 

@@ -198,20 +198,31 @@ def test_collect_drops_a_previous_runs_summary(tmp_path, monkeypatch, capsys):
 
 def test_collect_never_replaces_another_run_unasked(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(collect, "ROOT", tmp_path)
-    first, second = tmp_path / "first", tmp_path / "second"
+
+    def cell(path, seed, out):
+        (path / "config.json").write_text(json.dumps(
+            {"agent": "sac", "config": {"env": "hopper", "seed": seed, "out": out}, "variants": [], "window": 4}))
+
+    first, rerun, second = tmp_path / "first", tmp_path / "rerun", tmp_path / "second"
     _write_part(first, {"n=1": [1.0]}, wall=1.0)
-    _write_part(second, {"n=1": [2.0]}, wall=2.0)
+    cell(first, 0, "runs/a")
+    _write_part(rerun, {"n=1": [1.5]}, wall=1.5)  # the same cell run again (new timing, other --out)
+    cell(rerun, 0, "runs/b")
+    _write_part(second, {"n=1": [2.0]}, wall=2.0)  # another cell: other seeds
+    cell(second, 100, "runs/a")
     dest = tmp_path / "docs" / "results" / "sac" / "hopper"
     assert collect.main([str(first), "sac", "hopper"]) == 0
     assert collect.main([str(first), "sac", "hopper"]) == 0  # the same run again: fine
     assert collect.main([str(second), "sac", "hopper"]) == 2
-    assert "already holds another run's metrics.csv" in capsys.readouterr().err
+    assert "already holds a run of another cell" in capsys.readouterr().err
     assert (dest / "metrics.csv").read_text() == (first / "metrics.csv").read_text()
+    assert collect.main([str(rerun), "sac", "hopper"]) == 0  # a rerun of the cell replaces it
+    assert (dest / "metrics.csv").read_text() == (rerun / "metrics.csv").read_text()
     # --results collects elsewhere, leaving the repository's results alone
     mine = tmp_path / "mine"
     assert collect.main([str(second), "sac", "hopper", "--results", str(mine)]) == 0
     assert (mine / "sac" / "hopper" / "metrics.csv").read_text() == (second / "metrics.csv").read_text()
-    assert (dest / "metrics.csv").read_text() == (first / "metrics.csv").read_text()
+    assert (dest / "metrics.csv").read_text() == (rerun / "metrics.csv").read_text()
 
 
 def test_only_selects_variants_and_names_unknown_ones():

@@ -141,8 +141,20 @@ def test_load_run_restores_the_trainers_state_and_continues_the_run_exactly(tmp_
 
 
 def test_a_run_that_cannot_learn_is_warned_about():
+    """The warning follows each agent's own first learning iteration (no compile needed)."""
     from anstep_jax import run as run_lib
+    from anstep_jax.agents import sac
 
-    cfg = tabular.TabularConfig(**{**SMALL, "learning_starts": 5_000})
-    assert "no learner update will run" in run_lib.no_learning_warning(cfg, 2_000)
-    assert run_lib.no_learning_warning(tabular.TabularConfig(**SMALL), 2_000) is None
+    def warning(make_trainer, config):
+        return run_lib.no_learning_warning(make_trainer(config))
+
+    assert "leaves no learner update" in warning(tabular.make_trainer,
+                                                 tabular.TabularConfig(**{**SMALL, "learning_starts": 5_000}))
+    assert warning(tabular.make_trainer, tabular.TabularConfig(**SMALL)) is None
+    # SAC starts learning at ceil(learning_starts / num_envs): 1,999 of 2,000 steps with 4 envs
+    # leaves no iteration to learn in; the tabular agent (floor) still learns in its last one
+    pendulum = dict(env="Pendulum-v1", steps=2_000, eval_every=1_000, num_envs=4, buffer_size=2_000,
+                    learning_starts=1_999)
+    assert warning(sac.make_trainer, sac.SACConfig(**pendulum)) is not None
+    assert warning(sac.make_trainer, sac.SACConfig(**{**pendulum, "learning_starts": 1_996})) is None
+    assert warning(tabular.make_trainer, tabular.TabularConfig(**{**SMALL, "learning_starts": 1_999})) is None

@@ -115,6 +115,7 @@ class Trainer:
     steps_per_chunk: int
     variant: TargetParams
     window: int
+    learning_start_iter: int = 0  # the first iteration that runs learner updates
 
     def train(self, key: jax.Array, variant: TargetParams | None = None):
         """The whole run as one scan (PureJaxRL style): ``jax.jit(jax.vmap(train))(keys)``."""
@@ -127,14 +128,14 @@ class Trainer:
         return jax.lax.scan(body, state, jnp.arange(self.num_chunks))
 
     @classmethod
-    def of(cls, config, init, run_chunk, window: int) -> Trainer:
+    def of(cls, config, init, run_chunk, window: int, learning_start_iter: int = 0) -> Trainer:
         """The trainer of a replay agent's ``config``: ``config.num_evals`` chunks of
         ``config.iters_per_eval`` iterations of ``config.num_envs`` env steps, and the target
         variant the config names."""
         return cls(config=config, init=init, run_chunk=run_chunk, num_chunks=config.num_evals,
                    steps_per_chunk=config.iters_per_eval * config.num_envs,
                    variant=target_params(config, config.buffer_size, config.updates_per_iter),
-                   window=window)
+                   window=window, learning_start_iter=int(learning_start_iter))
 
 
 def scan_iterations(iteration, state, variant: TargetParams, chunk, iters_per_chunk: int,

@@ -332,7 +332,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
                                     **n_distribution(state.buffer, jax.random.fold_in(k_eval, 1),
                                                      window, state.update_count, variant))
 
-    return Trainer.of(config, init, run_chunk, window)
+    return Trainer.of(config, init, run_chunk, window, learning_start_iter)
 
 
 def make_train(config: DQNConfig):

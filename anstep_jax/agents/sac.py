@@ -732,7 +732,7 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
                              state.update_count, variant))
         return state, metrics
 
-    trainer = Trainer.of(config, init, run_chunk, window)
+    trainer = Trainer.of(config, init, run_chunk, window, learning_start_iter)
     return Learner(trainer=trainer, parts=parts, update=update, iteration=iteration,
                    target_evals=target_evals, learn=learn, update_noise=update_noise,
                    update_from_noise=update_from_noise)

@@ -66,7 +66,8 @@ def fit_adaptive_n(ages, n_star, weights=None, d_bounds=None, n_max_bound=None) 
     ``rmse`` of n.  ``d_bounds`` (default: ``[max(p)/1000, 100 * max(p)]``) bounds the search; a d
     at the upper bound means n* did not reach 1 within the measured ages (the decay is not
     identified, only ``n_max`` and the slope ``ln(n_max) / d``): ``d_at_bound``; at the lower
-    bound, ``d_at_lower_bound``. Where n_max comes out 1 (n* = 1 everywhere), d is NaN.
+    bound, ``d_at_lower_bound``. Where n_max comes out 1 (n* = 1 everywhere, or n* not falling
+    with age), the fit is n = 1 at every age and d is NaN.
 
     ``n_max_bound`` (the largest n measured, the window N) bounds n_max. Without it, measured ages
     that start above 0 let a step from n* > 1 to n* = 1 be fitted exactly by a d just above the

@@ -149,7 +149,8 @@ def nstar_table(dec, agent: str, window: int | None = None) -> tuple[list[dict],
             agent=agent, bucket=b, age=ages[b], count=int(total["count"][b]), n_star=int(nstar[b]),
             error_at_n_star=total["mean"][b, j], error_at_n_star_se=total["se"][b, j],
             error_n1=total["mean"][b, 0], error_n_max=total["mean"][b, -1],
-            fit_n=float(fits.eq7(ages[b], fit["n_max"], fit["d"])) if math.isfinite(fit["d"]) else math.nan,
+            fit_n=(1.0 if fit["n_max"] == 1.0 else  # n = 1 at every age, whatever d
+                   float(fits.eq7(ages[b], fit["n_max"], fit["d"])) if math.isfinite(fit["d"]) else math.nan),
         ))
     return rows, fit
 
@@ -162,7 +163,8 @@ def divergence_table(model, params, buf, update_count, settings: AnalysisSetting
     edges = dec_lib.age_edges(out["age"], max(settings.num_buckets, 10))
     # pi(a|s) = 0 for a stored action (a greedy target, target_epsilon 0) makes |log pi - log mu|
     # infinite: off-policy without bound, which no mean or fit can hold. The buckets and fits use
-    # the finite samples; each row and the summary count the others.
+    # the finite samples; each row counts the others of its bucket, the summary all of them (a
+    # bucket with no finite sample has no row).
     finite = np.isfinite(out["abs_log_ratio"])
     stats = dec_lib.bucket_stats(out["age"][finite], out["abs_log_ratio"][finite], edges)
     all_counts = dec_lib.bucket_stats(out["age"], np.zeros_like(out["abs_log_ratio"]), edges)["count"]
