@@ -293,9 +293,9 @@ def load_run(run_dir: Path | str, step: int | None = None) -> LoadedRun:
     # A run sharded over several devices saved its rows padded to a multiple of them (copies of
     # the last row, sharding.py): restore that many onto this process's first device, keep the real.
     with _without_missing_metadata_warning():
-        meta = sharding.checkpoint_metadata(run_dir, step)
-    shapes = [tuple(m.shape) for m in jax.tree.leaves(meta) if getattr(m, "shape", None)] if meta else []
-    rows, saved_rows = len(seed_of), int(shapes[0][0]) if shapes else len(seed_of)
+        saved_rows = sharding.checkpoint_rows(run_dir, step)
+    rows = len(seed_of)
+    saved_rows = rows if saved_rows is None else saved_rows
     if saved_rows < rows:
         raise ConfigError(f"{run_dir}/checkpoints/{step} holds {saved_rows} rows, its config.json {rows}")
     padded = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], saved_rows - rows, axis=0)]),

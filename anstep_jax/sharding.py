@@ -173,14 +173,20 @@ class Placement:
 
     def check_checkpoint_rows(self, run_dir, step: int) -> None:
         """Raise ConfigError if checkpoint ``step`` holds a different (padded) row count."""
-        meta = checkpoint_metadata(run_dir, step)
-        shapes = [tuple(m.shape) for m in jax.tree.leaves(meta) if getattr(m, "shape", None)]
-        if shapes and int(shapes[0][0]) != self.padded_rows:
+        saved = checkpoint_rows(run_dir, step)
+        if saved is not None and saved != self.padded_rows:
             raise ConfigError(
-                f"--resume: checkpoints/{step} in {run_dir} holds {shapes[0][0]} rows but this run "
+                f"--resume: checkpoints/{step} in {run_dir} holds {saved} rows but this run "
                 f"lays out {self.padded_rows} ({self.rows} real rows over {self.num_devices} devices); "
-                f"pick a --devices whose padding gives {shapes[0][0]} rows"
+                f"pick a --devices whose padding gives {saved} rows"
             )
+
+
+def checkpoint_rows(run_dir, step: int) -> int | None:
+    """The (padded) row count checkpoint ``step`` was saved with; None if its metadata is unreadable."""
+    meta = checkpoint_metadata(run_dir, step)
+    shapes = [tuple(m.shape) for m in jax.tree.leaves(meta) if getattr(m, "shape", None)] if meta else []
+    return int(shapes[0][0]) if shapes else None
 
 
 def checkpoint_metadata(run_dir, step: int):
