@@ -175,6 +175,12 @@ def test_sharded_seeds_match_unsharded_and_resume(tmp_path):
     assert loaded.seeds == [0, 1, 2] and {np.asarray(x).shape[0] for x in jax.tree.leaves(loaded.state)} == {3}
     _assert_states_match(s3["params"], loaded.state.params, rows=3, exact=True)
     assert {len(x.sharding.device_set) for x in jax.tree.leaves(run_lib.load_run(four).state)} == {1}
+    from anstep_jax import sharding
+    from anstep_jax.config import ConfigError
+
+    assert sharding.checkpoint_rows(three, loaded.step) == 4  # 3 real rows, padded to 4
+    with pytest.raises(ConfigError, match="holds 4 rows but this run lays out 3"):
+        sharding.placement(1, 3).check_checkpoint_rows(three, loaded.step)  # resuming on one device
 
 
 def test_placement_rules():
