@@ -43,8 +43,10 @@ def r_squared(y, y_hat, weights=None) -> float:
 
 def eq7(p, n_max: float, d: float, rounded: bool = False) -> np.ndarray:
     """Paper Eq. 7: ``n_max * exp(-ln(n_max) * min(1, p / d))`` (optionally rounded like
-    Algorithm 1)."""
+    Algorithm 1); 1 at every age for ``n_max = 1``, whatever ``d``."""
     p = np.maximum(np.asarray(p, np.float64), 0.0)
+    if n_max == 1.0:  # n = 1 at every age, whatever d (a fit with n_max 1 reports d as NaN)
+        return np.ones_like(p)
     n = n_max * np.exp(-math.log(max(n_max, 1e-12)) * np.minimum(1.0, p / d))
     return np.round(n) if rounded else n
 

@@ -149,8 +149,7 @@ def nstar_table(dec, agent: str, window: int | None = None) -> tuple[list[dict],
             agent=agent, bucket=b, age=ages[b], count=int(total["count"][b]), n_star=int(nstar[b]),
             error_at_n_star=total["mean"][b, j], error_at_n_star_se=total["se"][b, j],
             error_n1=total["mean"][b, 0], error_n_max=total["mean"][b, -1],
-            fit_n=(1.0 if fit["n_max"] == 1.0 else  # n = 1 at every age, whatever d
-                   float(fits.eq7(ages[b], fit["n_max"], fit["d"])) if math.isfinite(fit["d"]) else math.nan),
+            fit_n=float(fits.eq7(ages[b], fit["n_max"], fit["d"])) if math.isfinite(fit["n_max"]) else math.nan,
         ))
     return rows, fit
 
