@@ -254,13 +254,16 @@ def run_floor(a) -> list[dict]:
     return rows
 
 
+UPDATE_VARIANTS = [("n=1", dict(target="nstep", n=1)),
+                   ("adaptive n_max=32", dict(target="adaptive", n_max=32)),
+                   ("adaptive n_max=128", dict(target="adaptive", n_max=128)),
+                   ("retrace T=32", dict(target="retrace", trace_length=32))]
+
+
 def run_update_costs(a) -> list[dict]:
     """Seconds per gradient update for each target on a full synthetic buffer."""
     rows = []
-    variants = [("n=1", dict(target="nstep", n=1)),
-                ("adaptive n_max=32", dict(target="adaptive", n_max=32)),
-                ("adaptive n_max=128", dict(target="adaptive", n_max=128)),
-                ("retrace T=32", dict(target="retrace", trace_length=32))]
+    variants = [v for v in UPDATE_VARIANTS if v[0] in a.update_variants]
     K = a.update_reps
     for name, kw in variants:
         cfg = our_config(a, **kw)
@@ -320,7 +323,16 @@ def main(argv=None):
     p.add_argument("--num-evals", type=int, default=None,
                    help="evaluations per run; each is one whole episode of sequential env steps "
                         "(1000 MJX steps, ~20 s on halfcheetah), the same for brax and ours")
+    p.add_argument("--update-variants", default=",".join(v[0] for v in UPDATE_VARIANTS),
+                   help="comma list of the 'updates' part's targets (default all: %(default)s)")
+    p.add_argument("--update-reps", type=int, default=None,
+                   help="updates in the timed scan of the 'updates' part (200; 20 with --quick)")
     a = p.parse_args(argv)
+    names = [v[0] for v in UPDATE_VARIANTS]
+    a.update_variants = [x for x in a.update_variants.split(",") if x]
+    bad = sorted(set(a.update_variants) - set(names))
+    if bad or not a.update_variants:
+        p.error(f"--update-variants: unknown {bad}; choose from {names}")
     if a.quick:
         defaults = dict(env="Pendulum-v1", steps=4000, num_envs=8, batch_size=64, updates_per_iter=4,
                         buffer_size=8192, learning_starts=512, eval_episodes=4, num_evals=4,
