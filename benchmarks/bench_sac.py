@@ -332,7 +332,10 @@ def main(argv=None):
     a.update_variants = [x for x in a.update_variants.split(",") if x]
     bad = sorted(set(a.update_variants) - set(names))
     if bad or not a.update_variants:
-        p.error(f"--update-variants: unknown {bad}; choose from {names}")
+        p.error(f"--update-variants: {'unknown ' + ', '.join(bad) if bad else 'none given'}; "
+                f"choose from {', '.join(names)}")
+    if a.update_reps is not None and a.update_reps < 1:
+        p.error(f"--update-reps must be >= 1, got {a.update_reps}")
     if a.quick:
         defaults = dict(env="Pendulum-v1", steps=4000, num_envs=8, batch_size=64, updates_per_iter=4,
                         buffer_size=8192, learning_starts=512, eval_episodes=4, num_evals=4,
