@@ -5,7 +5,7 @@
 # 8 updates per iteration (the same update-to-data ratio, 0.5), 80k steps per seed. At 40k updates
 # in all every sample's age stays under d, so adaptive n stays long (n_eff ~26-30): this cell asks
 # whether that beats the fixed n beside it, not whether n shrinking with age does.
-# 15-32 min per 16k-step chunk on 2 CPU cores (1.3-2.7 h in all; run to 64k steps on 2026-12-19, docs/sac.md).
+# 9,565 s on 2 CPU cores on 2026-12-19 (a quieter machine ran chunks about twice as fast; docs/sac.md).
 # Regenerate: python experiments/sweep.py experiments/configs/sac_swimmer_cpu.yaml --out runs/sac/swimmer_cpu
 #   then: python experiments/collect.py runs/sac/swimmer_cpu sac_swimmer_cpu swimmer
 agent: sac
