@@ -1,11 +1,11 @@
 # SAC on MJX swimmer at a CPU budget: what two CPU cores can show of the swimmer cell while no GPU
 # comes (sac_swimmer.yaml is the full cell: 128 envs, 1M steps, 48 rows). Adaptive n with the one
 # setting used for every task (n_max 32, d = 1e5 updates) against fixed n = 1, 4, 16; 8 seeds each,
-# 32 rows in ONE compiled program. Scaled down from brax's configuration: 16 envs, batch 256,
+# 32 rows in one compiled program. Scaled down from brax's configuration: 16 envs, batch 256,
 # 8 updates per iteration (the same update-to-data ratio, 0.5), 80k steps per seed. At 40k updates
-# in all every sample's age stays under d, so adaptive n stays long (mean effective n 30 falling to 18): this cell asks
-# whether that beats the fixed n beside it, not whether n shrinking with age does.
-# 9,565 s on 2 CPU cores on 2026-12-19 (a quieter machine ran chunks about twice as fast; docs/sac.md).
+# in all every sample's age stays under d, so adaptive n stays long (mean effective n 30 falling
+# to 18): this cell asks whether that beats the fixed n beside it, not whether n shrinking with age
+# does. 9,565 s on 2 CPU cores on 2026-12-19 (results: docs/sac.md, Swimmer).
 # Regenerate: python experiments/sweep.py experiments/configs/sac_swimmer_cpu.yaml --out runs/sac/swimmer_cpu
 #   then: python experiments/collect.py runs/sac/swimmer_cpu sac_swimmer_cpu swimmer
 agent: sac
