@@ -54,7 +54,7 @@
 #                         process without XLA_FLAGS and one with CUDA-graph command buffers (CB in
 #                         benchmarks/xla_flags.sh): a 512-sample update of 256-wide MLPs is ~150 us
 #                         of ~185 small kernels, so launches, not arithmetic, may set its cost
-#   cb_sac_quick  ~180 s  the same two processes without the training run: update time and floor only
+#   cb_sac_quick  ~250 s  the same two processes without the training run: update time and floor only
 # (Session 9 ran dqn_cartpole, base and dqn_breakout; overlap aborted in XLA's compiler with the
 # stream annotation, which is now opt-in: --update-stream.)
 # PARTS="overlap base" picks and orders them.
@@ -94,7 +94,7 @@ for p in ${PARTS:-$ALL}; do
     seeds_sac) part $p 360 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field seeds --values 1,8 --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/seeds_sac > $OUT/seeds_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/seeds_sac.log' ;;
     pooled_reset_sac) part $p 330 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field reset_every --values 0,16 --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/pooled_reset_sac > $OUT/pooled_reset_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/pooled_reset_sac.log' ;;
     cb_sac) part $p 420 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor,ours --update-variants n=1 --update-reps 640 --steps 256000 --num-evals 2 --out $OUT/cb_sac/$s > $OUT/cb_sac_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||chunk|compiled|Error" $OUT/cb_sac_$s.log | tail -n 9 | cut -c1-300; done' ;;
-    cb_sac_quick) part $p 150 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor --update-variants "n=1,adaptive n_max=32" --update-reps 640 --out $OUT/cb_sac_quick/$s > $OUT/cb_sac_quick_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||Error" $OUT/cb_sac_quick_$s.log | tail -n 6 | cut -c1-300; done' ;;
+    cb_sac_quick) part $p 250 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor --update-variants "n=1,adaptive n_max=32" --update-reps 640 --out $OUT/cb_sac_quick/$s > $OUT/cb_sac_quick_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||Error" $OUT/cb_sac_quick_$s.log | tail -n 6 | cut -c1-300; done' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
   esac
 done
