@@ -1,16 +1,15 @@
 # SAC on MJX swimmer at a CPU budget: what two CPU cores can show of the swimmer cell while no GPU
 # comes (sac_swimmer.yaml is the full cell: 128 envs, 1M steps, 48 rows). Adaptive n with the one
 # setting used for every task (n_max 32, d = 1e5 updates) against fixed n = 1, 2, 4, 8, 16; 8 seeds
-# each, 48 rows in one compiled program (the committed results ran as two programs on the same
-# seeds' keys: --only adaptive,n=1,n=4,n=16, 9,565 s, then --only n=2,n=8, 4,546 s). Scaled down
-# from brax's configuration: 16 envs, batch 256, 8 updates per iteration (the same update-to-data
-# ratio, 0.5), 80k steps per seed. At 40k updates
+# each, 48 rows in one compiled program. Scaled down from brax's configuration: 16 envs, batch 256,
+# 8 updates per iteration (the same update-to-data ratio, 0.5), 80k steps per seed. At 40k updates
 # in all every sample's age stays under d, so adaptive n stays long (mean effective n 30 falling
 # to 18): this cell asks whether that beats the fixed n beside it, not whether n shrinking with age
 # does. On 2 CPU cores, 2026-12-19 (results: docs/sac.md, Swimmer).
 # Regenerate: python experiments/sweep.py experiments/configs/sac_swimmer_cpu.yaml --out runs/sac/swimmer_cpu
 #   then: python experiments/collect.py runs/sac/swimmer_cpu sac_swimmer_cpu swimmer
-# (as committed: --only adaptive,n=1,n=4,n=16 into the task, --only n=2,n=8 collected as part n2_n8)
+# As committed, two programs on the same seeds' keys: --only adaptive,n=1,n=4,n=16 collected into the
+# task (9,565 s), and --only n=2,n=8 collected as part n2_n8 (4,546 s).
 agent: sac
 config:
   env: swimmer
