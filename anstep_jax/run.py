@@ -56,9 +56,11 @@ RUN_DIRS = ("checkpoints", "tb")
 METRIC_COLUMNS = (
     "chunk", "env_steps", "seed", "variant", "eval_return", "train_return", "mean_n_effective",
     "mean_policy_age", "loss", "q_mean", "updates", "sps", "wall_s", "eval_env_steps",
-    *N_DISTRIBUTION_COLUMNS,
-)  # added later, so absent in old runs: eval_env_steps (the env steps of the evaluated policy) and
-# the effective n's distribution (common.n_distribution: percentiles, fraction clipped)
+    *N_DISTRIBUTION_COLUMNS, "mean_trace_length",
+)  # added later, so absent in old runs: eval_env_steps (the env steps of the evaluated policy),
+# the effective n's distribution (common.n_distribution: percentiles, fraction clipped) and the
+# mean trace length (the n of n-step; for Retrace targets.retrace_trace_length, the steps its
+# traces c = lambda min(1, pi/mu) leave, where mean_n_effective is the window it may use)
 TIMING_COLUMNS = ("sps", "wall_s")  # the only columns that differ between identical runs
 # Fields that may change on --resume: they do not change what is computed.
 RESUME_MAY_CHANGE = {"resume", "overwrite", "progress", "out", "config", "keep", "checkpoint_every",
@@ -520,7 +522,7 @@ class _TensorBoard:
             if math.isfinite(float(r["eval_return"])):
                 w.add_scalar("eval_return", float(r["eval_return"]), int(r.get("eval_env_steps") or step))
             for k in ("train_return", "mean_n_effective", "mean_policy_age", "loss", "q_mean",
-                      *N_DISTRIBUTION_COLUMNS):
+                      *N_DISTRIBUTION_COLUMNS, "mean_trace_length"):
                 if r.get(k) in (None, ""):
                     continue
                 v = float(r[k])

@@ -15,6 +15,11 @@ from anstep_jax.agents import sac
 from anstep_jax.agents.common import TargetParams
 from anstep_jax.config import ConfigError
 
+try:  # tests/ as a package, or tests/ on sys.path (pytest's default rootdir-less import)
+    from tests import reference as ref
+except ImportError:
+    import reference as ref
+
 GAMMA = 0.9
 
 
@@ -525,8 +530,8 @@ def test_retrace_equals_its_backward_recursion_with_fractional_traces(compact):
     win = buffer_lib.sample(buf, jax.random.PRNGKey(5), batch, 4, jnp.int32(num_adds), n_max=4, decay=jnp.inf)
     eps_w = jax.random.normal(jax.random.PRNGKey(7), (batch, 4, 1))
     eps_b = jax.random.normal(jax.random.PRNGKey(8), (batch, 1))
-    got = np.asarray(jax.jit(parts.target_from_noise)((eps_w, eps_b), params, target_critic, norm, buf,
-                                                      win, alpha))
+    got, got_length = map(np.asarray, jax.jit(parts.target_from_noise)(
+        (eps_w, eps_b), params, target_critic, norm, buf, win, alpha))
 
     def policy(o):
         return parts.policy(params.actor, norm, jnp.asarray(o)[None])
@@ -555,10 +560,12 @@ def test_retrace_equals_its_backward_recursion_with_fractional_traces(compact):
         assert ns[b] == len(steps)
         last = steps[-1]
         want = last["reward"][lane] + GAMMA * (1 - last["terminated"][lane]) * soft_v(last["next_obs"][lane], eps_b[b])
+        traces = [0.0] * len(steps)
         for k in range(len(steps) - 2, -1, -1):
             o1, a1 = steps[k + 1]["obs"][lane], steps[k + 1]["action"][lane]
-            c = lam * min(1.0, math.exp(log_pi(o1, a1) - steps[k + 1]["log_mu"][lane]))
+            c = traces[k + 1] = lam * min(1.0, math.exp(log_pi(o1, a1) - steps[k + 1]["log_mu"][lane]))
             fractional += 0 < c < lam
             want = steps[k]["reward"][lane] + GAMMA * (soft_v(o1, eps_w[b, k + 1]) - c * q(o1, a1) + c * want)
         np.testing.assert_allclose(got[b], want, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(got_length[b], ref.retrace_trace_length(traces, len(steps)), rtol=1e-4)
     assert fractional > 10  # the traces were cut, not all 0 or lambda

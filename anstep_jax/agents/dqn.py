@@ -101,7 +101,8 @@ class DQNConfig(RunConfig):
                 raise ConfigError(f"--{name.replace('_', '-')} must be in [0, 1], got {v}")
 
 
-_METRICS = ("loss", "q_mean", "n_effective", "policy_age", "learning", "episodes", "episode_return_sum")
+_METRICS = ("loss", "q_mean", "n_effective", "policy_age", "trace_length", "learning", "episodes",
+            "episode_return_sum")
 
 
 @struct.dataclass
@@ -154,8 +155,10 @@ def evaluate_discrete(env, policy_fn, key, num_episodes: int, max_steps: int):
 
 
 def make_target(config: DQNConfig, q_values, window: int):
-    """``target(params, target_params, buf, win) -> (G [B], network evaluations per sample)``
-    for ``config.target`` on windows ``win`` of ``buffer.sample``; ``q_values(params, obs)``.
+    """``target(params, target_params, buf, win) -> (G [B], trace lengths [B], network evaluations
+    per sample)`` for ``config.target`` on windows ``win`` of ``buffer.sample``;
+    ``q_values(params, obs)``.  The trace length is the n of n-step and adaptive and
+    ``targets.retrace_trace_length`` for Retrace.
 
     n-step and adaptive (paper Eq. 1, with the n of Eq. 7 in ``win.n``): the masked-discount sum
     of the window's rewards plus ``gamma^n Q_target(s_n, argmax_a Q(s_n, a))`` where step n - 1
@@ -172,7 +175,7 @@ def make_target(config: DQNConfig, q_values, window: int):
         a_star = jnp.argmax(select_from, axis=-1)
         v = jnp.take_along_axis(q_next_target, a_star[:, None], axis=-1)[:, 0]
         g = buffer_lib.nstep_target(buf, win, config.gamma, v)
-        return g, 1
+        return g, win.n.astype(jnp.float32), 1
 
     def retrace_target(params, target_params, buf, win):
         obs_w = buffer_lib.gather_window(buf, win, "obs")  # [B, T, ...]
@@ -181,9 +184,9 @@ def make_target(config: DQNConfig, q_values, window: int):
         v_boot = jnp.sum(
             epsilon_greedy_probs(q_values(params, boot_obs), config.target_epsilon)
             * q_values(target_params, boot_obs), axis=-1)
-        g = discrete_retrace(q_values(target_params, obs_w), pi_w, v_boot, buf, win, config.gamma,
-                             config.retrace_lambda)
-        return g, 2 * window + 2
+        g, trace_length = discrete_retrace(q_values(target_params, obs_w), pi_w, v_boot, buf, win,
+                                           config.gamma, config.retrace_lambda)
+        return g, trace_length, 2 * window + 2
 
     return retrace_target if config.target == "retrace" else nstep_target
 
@@ -248,7 +251,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
                                 n_max=variant.n_max, decay=variant.decay)
         obs0 = buffer_lib.gather(buf, win, "obs")
         a0 = buffer_lib.gather(buf, win, "action")
-        g, _ = compute_target(state.params, state.target_params, buf, win)
+        g, trace_length, _ = compute_target(state.params, state.target_params, buf, win)
         g = jax.lax.stop_gradient(g)
 
         def loss_fn(params):
@@ -263,11 +266,13 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
         state = state.replace(params=params, opt_state=opt_state,
                               update_count=state.update_count + 1)
         metrics = dict(loss=loss, q_mean=jnp.mean(q), n_effective=jnp.mean(win.n.astype(jnp.float32)),
-                       policy_age=jnp.mean(win.policy_age.astype(jnp.float32)))
+                       policy_age=jnp.mean(win.policy_age.astype(jnp.float32)),
+                       trace_length=jnp.mean(trace_length))
         return state, metrics
 
     zero_update_metrics = dict(loss=jnp.float32(0), q_mean=jnp.float32(0),
-                               n_effective=jnp.float32(0), policy_age=jnp.float32(0))
+                               n_effective=jnp.float32(0), policy_age=jnp.float32(0),
+                               trace_length=jnp.float32(0))
 
     # ------------------------------------------------------------------------------ one iteration
     def iteration(state: DQNState, variant: TargetParams, it):
