@@ -423,7 +423,8 @@ def _n_summary(metrics, labels: list[str] | None = None) -> str:
     starts) and, from the buffer probe, the lowest p10 and highest p90 of the rows.  With
     ``labels`` (one per row) naming several variants, the mean is given per variant for up to
     six of them (``n_eff adaptive 1.58 | n=3 2.98``): a mean over a sweep's fixed and adaptive
-    rows together says nothing about either."""
+    rows together says nothing about either.  Where the trace length differs from the window
+    (Retrace), its mean follows (``trace 3.21``)."""
     parts = []
     if "mean_n_effective" in metrics and np.max(np.asarray(metrics.get("updates", 1))) > 0:
         n_eff = np.asarray(metrics["mean_n_effective"], np.float64)
@@ -433,6 +434,9 @@ def _n_summary(metrics, labels: list[str] | None = None) -> str:
             parts.append("n_eff " + " | ".join(f"{v} {np.mean(n_eff[of == v]):.2f}" for v in names))
         else:
             parts.append(f"n_eff {np.mean(n_eff):.2f}")
+        trace = np.asarray(metrics.get("mean_trace_length", n_eff), np.float64)
+        if not np.allclose(trace, n_eff):  # Retrace: its traces cut the window short
+            parts.append(f"trace {np.mean(trace):.2f}")
     if "n_effective_p10" in metrics:
         lo, hi = np.asarray(metrics["n_effective_p10"]), np.asarray(metrics["n_effective_p90"])
         if np.isfinite(lo).any():
