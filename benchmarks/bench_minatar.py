@@ -156,8 +156,10 @@ def main(argv=None) -> int:
         taken = sorted(set(sets) & set(ours))
         if taken:
             raise ConfigError(f"--set {taken[0]}: the benchmark sets it ({ours[taken[0]]})")
+        # One chunk more than run: the timed chunks are never the run's last, which SAC's lockstep
+        # evaluation ends with a sequential evaluation of the final policy (once per real run).
         common = dict(QUICK if a.quick else {}, **sets, eval_every=chunk_steps,
-                      steps=chunk_steps * (a.chunks + 1), out=str(Path(a.out) / "unused"))
+                      steps=chunk_steps * (a.chunks + 2), out=str(Path(a.out) / "unused"))
         # Validate every setting before compiling any.
         for v in values:
             sweep.build(spec, common if code_setting else {**common, a.field: v})
