@@ -56,10 +56,10 @@ RUN_DIRS = ("checkpoints", "tb")
 METRIC_COLUMNS = (
     "chunk", "env_steps", "seed", "variant", "eval_return", "train_return", "mean_n_effective",
     "mean_policy_age", "loss", "q_mean", "updates", "sps", "wall_s", "eval_env_steps",
-    *N_DISTRIBUTION_COLUMNS, "mean_trace_length",
+    *N_DISTRIBUTION_COLUMNS, "mean_trace_reach",
 )  # added later, so absent in old runs: eval_env_steps (the env steps of the evaluated policy),
 # the effective n's distribution (common.n_distribution: percentiles, fraction clipped) and the
-# mean trace length (the n of n-step; for Retrace targets.retrace_trace_length, the steps its
+# mean trace reach (the n of n-step; for Retrace targets.retrace_reach, the steps its
 # traces c = lambda min(1, pi/mu) leave, where mean_n_effective is the window it may use)
 TIMING_COLUMNS = ("sps", "wall_s")  # the only columns that differ between identical runs
 # Fields that may change on --resume: they do not change what is computed.
@@ -423,8 +423,8 @@ def _n_summary(metrics, labels: list[str] | None = None) -> str:
     starts) and, from the buffer probe, the lowest p10 and highest p90 of the rows.  With
     ``labels`` (one per row) naming several variants, the mean is given per variant for up to
     six of them (``n_eff adaptive 1.58 | n=3 2.98``): a mean over a sweep's fixed and adaptive
-    rows together says nothing about either.  Where the trace length differs from the window
-    (Retrace), its mean follows (``trace 3.21``)."""
+    rows together says nothing about either.  Where the trace reach differs from the window
+    (Retrace), its mean follows (``reach 3.21``)."""
     parts = []
     if "mean_n_effective" in metrics and np.max(np.asarray(metrics.get("updates", 1))) > 0:
         n_eff = np.asarray(metrics["mean_n_effective"], np.float64)
@@ -434,9 +434,9 @@ def _n_summary(metrics, labels: list[str] | None = None) -> str:
             parts.append("n_eff " + " | ".join(f"{v} {np.mean(n_eff[of == v]):.2f}" for v in names))
         else:
             parts.append(f"n_eff {np.mean(n_eff):.2f}")
-        trace = np.asarray(metrics.get("mean_trace_length", n_eff), np.float64)
+        trace = np.asarray(metrics.get("mean_trace_reach", n_eff), np.float64)
         if not np.allclose(trace, n_eff):  # Retrace: its traces cut the window short
-            parts.append(f"trace {np.mean(trace):.2f}")
+            parts.append(f"reach {np.mean(trace):.2f}")
     if "n_effective_p10" in metrics:
         lo, hi = np.asarray(metrics["n_effective_p10"]), np.asarray(metrics["n_effective_p90"])
         if np.isfinite(lo).any():
@@ -526,7 +526,7 @@ class _TensorBoard:
             if math.isfinite(float(r["eval_return"])):
                 w.add_scalar("eval_return", float(r["eval_return"]), int(r.get("eval_env_steps") or step))
             for k in ("train_return", "mean_n_effective", "mean_policy_age", "loss", "q_mean",
-                      *N_DISTRIBUTION_COLUMNS, "mean_trace_length"):
+                      *N_DISTRIBUTION_COLUMNS, "mean_trace_reach"):
                 if r.get(k) in (None, ""):
                     continue
                 v = float(r[k])

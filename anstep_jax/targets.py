@@ -163,22 +163,24 @@ def retrace_return(
     return q_taken[:, 0] + jnp.sum(jnp.where(in_window, weight * delta, 0.0), axis=1)
 
 
-def retrace_trace_length(traces: Array, n: Array) -> Array:
-    """How many steps a Retrace target really uses: ``sum_{k<n} prod_{1<=j<=k} c_j``.
+def retrace_reach(traces: Array, n: Array) -> Array:
+    """Retrace's reach, the steps its traces leave in use: ``sum_{k<n} prod_{1<=j<=k} c_j``.
 
     In the unrolled form of :func:`retrace_return` the TD error ``delta_k`` enters with weight
     ``prod_{j<k} d_j c_{j+1}``; without the discounts, that is the trace product
     ``prod_{j=1..k} c_j``.  Their sum over the window is the n of an n-step return whose
-    TD errors carry the same total trace weight: ``n`` itself when every ``c = 1`` (on-policy,
-    lambda = 1), 1 when the first trace is 0 (a one-step target), in ``[1, n]`` always.  A
-    diagnostic for comparing Retrace's reach with the n of Eq. 7; it changes no target.
+    TD errors carry the same total trace weight (the same weight, not the same bias or
+    variance): ``n`` itself when every ``c = 1`` (on-policy, lambda = 1), 1 when the first trace
+    is 0 (a one-step target), in ``[1, n]`` always.  Not the config's ``trace_length`` (the
+    window, ``n`` here).  A diagnostic for comparing Retrace with the n of Eq. 7; it changes no
+    target.
 
     Args:
       traces: [B, T] ``c_k = lambda * min(1, pi/mu)`` (``traces[:, 0]`` is not used).
       n: [B] int in ``[1, T]``: the window length (the episode end and the write head clipped in).
 
     Returns:
-      [B] float trace lengths.
+      [B] float reaches.
     """
     chex.assert_rank([traces, n], [2, 1])
     chex.assert_type([traces, n], [float, int])

@@ -47,7 +47,7 @@
 #                         its "min per game" column estimates the 8-seed 1M-step run at the chunk's rate
 #                         (the 5-minute goal; compile excluded, one lockstep evaluation per 64k steps
 #                         where the config has one per 256k)
-#   trace_sac     ~320 s  how long Retrace's traces are on halfcheetah (the mean_trace_length column,
+#   trace_sac     ~320 s  how long Retrace's traces are on halfcheetah (the mean_trace_reach column,
 #                         unmeasured there): sac_halfcheetah_retrace.yaml's 8 seeds for 256k steps
 #                         (two evaluations), beside adaptive's mean n of 18.5 and 9.1 over the same chunks
 #   pooled_reset_sac ~330 s SAC n = 1, 8 seeds (sac_halfcheetah_8seeds.yaml), reset_every 0 against 16:

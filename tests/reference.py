@@ -59,8 +59,8 @@ def retrace_return(q_taken, v_next, rewards, discounts, traces, n: int) -> float
     return g
 
 
-def retrace_trace_length(traces, n: int) -> float:
-    """One sample's Retrace trace length: 1 + c_1 + c_1 c_2 + ... + c_1 ... c_{n-1}."""
+def retrace_reach(traces, n: int) -> float:
+    """One sample's Retrace reach: 1 + c_1 + c_1 c_2 + ... + c_1 ... c_{n-1}."""
     total, product = 1.0, 1.0
     for k in range(1, n):
         product *= float(traces[k])

@@ -348,7 +348,7 @@ def test_targets_equal_a_plain_python_reference(seed, target, double, num_adds):
     n_max = {"nstep": 3, "adaptive": WINDOW, "retrace": WINDOW}[target]
     win = buffer_lib.sample(buf, jax.random.PRNGKey(seed % 1000), 64, WINDOW, jnp.int32(now),
                             n_max=n_max, decay=decay if target == "adaptive" else math.inf)
-    g, trace_length, evaluations = _target_fn(target, double)(params, target_params, buf, win)
+    g, trace_reach, evaluations = _target_fn(target, double)(params, target_params, buf, win)
     assert evaluations == (2 * WINDOW + 2 if target == "retrace" else 1)
 
     def q(p, o):
@@ -393,10 +393,10 @@ def test_targets_equal_a_plain_python_reference(seed, target, double, num_adds):
                 c = traces[k + 1] = LAM * min(1.0, pi(o1)[a1] / math.exp(steps[k + 1]["log_mu"][lane]))
                 want = steps[k]["reward"][lane] + GAMMA * (
                     v_retrace(o1) - c * q(target_params, o1)[a1] + c * want)
-            np.testing.assert_allclose(float(trace_length[b]), ref.retrace_trace_length(traces, want_n),
+            np.testing.assert_allclose(float(trace_reach[b]), ref.retrace_reach(traces, want_n),
                                        rtol=1e-4)
         else:
-            assert float(trace_length[b]) == want_n
+            assert float(trace_reach[b]) == want_n
             want = sum(GAMMA**k * s["reward"][lane] for k, s in enumerate(steps))
             want += GAMMA**want_n * (1 - last["terminated"][lane]) * v_nstep(last["next_obs"][lane])
         np.testing.assert_allclose(float(g[b]), want, rtol=1e-4, atol=1e-4)

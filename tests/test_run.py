@@ -709,10 +709,10 @@ def test_progress_n_summary():
     assert run_lib._n_summary(rows, ["a"] * 4) == "n_eff 2.29"  # one variant: the plain mean
     seven = dict(updates=np.ones(7), mean_n_effective=np.arange(1.0, 8.0))
     assert run_lib._n_summary(seven, [f"v{i}" for i in range(7)]) == "n_eff 4.00"  # too many to list
-    # n-step rows log their n as the trace length (not repeated); Retrace's traces cut it short
-    assert run_lib._n_summary(dict(after, mean_trace_length=np.array([3.0, 4.0]))) == "n_eff 3.50, n p10-p90 1-8"
-    retrace = dict(after, mean_trace_length=np.array([1.25, 2.0]))
-    assert run_lib._n_summary(retrace) == "n_eff 3.50, trace 1.62, n p10-p90 1-8"
+    # n-step rows log their n as the reach (not repeated); Retrace's traces cut it short
+    assert run_lib._n_summary(dict(after, mean_trace_reach=np.array([3.0, 4.0]))) == "n_eff 3.50, n p10-p90 1-8"
+    retrace = dict(after, mean_trace_reach=np.array([1.25, 2.0]))
+    assert run_lib._n_summary(retrace) == "n_eff 3.50, reach 1.62, n p10-p90 1-8"
 
 
 def test_resume_of_a_run_older_than_a_config_field(tmp_path):

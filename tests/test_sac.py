@@ -530,7 +530,7 @@ def test_retrace_equals_its_backward_recursion_with_fractional_traces(compact):
     win = buffer_lib.sample(buf, jax.random.PRNGKey(5), batch, 4, jnp.int32(num_adds), n_max=4, decay=jnp.inf)
     eps_w = jax.random.normal(jax.random.PRNGKey(7), (batch, 4, 1))
     eps_b = jax.random.normal(jax.random.PRNGKey(8), (batch, 1))
-    got, got_length = map(np.asarray, jax.jit(parts.target_from_noise)(
+    got, got_reach = map(np.asarray, jax.jit(parts.target_from_noise)(
         (eps_w, eps_b), params, target_critic, norm, buf, win, alpha))
 
     def policy(o):
@@ -567,5 +567,5 @@ def test_retrace_equals_its_backward_recursion_with_fractional_traces(compact):
             fractional += 0 < c < lam
             want = steps[k]["reward"][lane] + GAMMA * (soft_v(o1, eps_w[b, k + 1]) - c * q(o1, a1) + c * want)
         np.testing.assert_allclose(got[b], want, rtol=1e-4, atol=1e-4)
-        np.testing.assert_allclose(got_length[b], ref.retrace_trace_length(traces, len(steps)), rtol=1e-4)
+        np.testing.assert_allclose(got_reach[b], ref.retrace_reach(traces, len(steps)), rtol=1e-4)
     assert fractional > 10  # the traces were cut, not all 0 or lambda

@@ -88,6 +88,12 @@ def test_trainer_runs_and_reports(target):
     np.testing.assert_allclose(np.sin(thn), np.asarray(d["next_obs"][..., 1]), atol=1e-5)
     assert np.all(np.asarray(d["log_mu"]) <= 0)
     assert float(np.max(np.asarray(m["mean_n_effective"]))) <= cfg.window
+    # The reach of a target: its n for n-step and adaptive; Retrace's traces leave 1 to n steps.
+    reach, n_eff = np.asarray(m["mean_trace_reach"]), np.asarray(m["mean_n_effective"])
+    if target == "retrace":
+        assert np.all(reach[-1] >= 1.0) and np.all(reach <= n_eff + 1e-5) and np.any(reach < n_eff - 1e-3)
+    else:
+        np.testing.assert_array_equal(reach, n_eff)
 
 
 def test_variants_share_one_program_and_vmap_over_seeds():

@@ -375,12 +375,12 @@ def test_retrace_named_cases():
 
 @SETTINGS
 @given(seed=seeds, batch=batches, window=windows, terminal_prob=st.sampled_from([0.0, 0.1, 0.3]))
-def test_retrace_trace_length_matches_reference_and_retrace_weights(seed, batch, window, terminal_prob):
+def test_retrace_reach_matches_reference_and_retrace_weights(seed, batch, window, terminal_prob):
     """Against the loop reference; and it is Retrace's own weight: with Q = V = 0, rewards 1 and
-    discounts 1 the Retrace target is the sum of the TD errors' weights, the trace length."""
+    discounts 1 the Retrace target is the sum of the TD errors' weights, the reach."""
     _, _, _, _, c, n, _, _ = make_retrace(seed, batch, window, terminal_prob)
-    got = np.asarray(jax.jit(targets.retrace_trace_length)(jnp.asarray(c), jnp.asarray(n)))
-    want = [ref.retrace_trace_length(c[b], int(n[b])) for b in range(batch)]
+    got = np.asarray(jax.jit(targets.retrace_reach)(jnp.asarray(c), jnp.asarray(n)))
+    want = [ref.retrace_reach(c[b], int(n[b])) for b in range(batch)]
     np.testing.assert_allclose(got, want, rtol=1e-5)
     assert np.all(got >= 1.0) and np.all(got <= n + 1e-5)
     zeros, ones = np.zeros_like(c), np.ones_like(c)
@@ -388,19 +388,19 @@ def test_retrace_trace_length_matches_reference_and_retrace_weights(seed, batch,
                                rtol=1e-5)
 
 
-def test_retrace_trace_length_named_cases():
+def test_retrace_reach_named_cases():
     n = jnp.array([1, 3, 4, 4])
     # Every trace 1 (on-policy, lambda = 1): the window length, n = n_max included.
-    np.testing.assert_allclose(targets.retrace_trace_length(jnp.ones((4, 4)), n), [1, 3, 4, 4])
+    np.testing.assert_allclose(targets.retrace_reach(jnp.ones((4, 4)), n), [1, 3, 4, 4])
     # Every trace 0, or n = 1: one step; traces[:, 0] never counts.
     c = jnp.zeros((4, 4)).at[:, 0].set(1.0)
-    np.testing.assert_allclose(targets.retrace_trace_length(c, n), [1, 1, 1, 1])
+    np.testing.assert_allclose(targets.retrace_reach(c, n), [1, 1, 1, 1])
     # A cut at step 2 (c_2 = 0): 1 + c_1, whatever follows (NaN past n or after the cut).
     c = jnp.array([[9.0, 0.5, 0.0, 1.0]] * 3 + [[9.0, 0.5, 0.5, jnp.nan]])
-    np.testing.assert_allclose(targets.retrace_trace_length(c, jnp.array([1, 2, 4, 3])),
+    np.testing.assert_allclose(targets.retrace_reach(c, jnp.array([1, 2, 4, 3])),
                                [1.0, 1.5, 1.5, 1.75])
     with pytest.raises(AssertionError):
-        targets.retrace_trace_length(c, n.astype(jnp.float32))
+        targets.retrace_reach(c, n.astype(jnp.float32))
 
 
 def test_next_state_values_shift_inside_and_bootstrap_at_n_minus_1():

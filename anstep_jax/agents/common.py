@@ -232,7 +232,7 @@ def discrete_retrace(q_window, pi_window, v_bootstrap, buf: buffer_lib.BufferSta
     observations; ``pi_window`` [B, T, A]: the target policy there; ``v_bootstrap`` [B]:
     ``E_pi Q`` at the bootstrap observation of step ``n - 1``.  The traces
     ``c = lambda min(1, pi/mu)`` use the stored behaviour log-probability ``log_mu``.  Returns the
-    targets [B] and their trace lengths [B] (``targets.retrace_trace_length``)."""
+    targets [B] and their reaches [B] (``targets.retrace_reach``)."""
     act_w = buffer_lib.gather_window(buf, win, "action")
     log_mu_w = buffer_lib.gather_window(buf, win, "log_mu")
     v_w = jnp.sum(pi_window * q_window, axis=-1)  # V(s_k) under pi, [B, T]
@@ -242,7 +242,7 @@ def discrete_retrace(q_window, pi_window, v_bootstrap, buf: buffer_lib.BufferSta
     traces = targets_lib.retrace_coefficients(log_pi, log_mu_w, lambda_)
     g = targets_lib.retrace_return(q_taken, v_next, win.reward, buffer_lib.discounts(win, gamma),
                                    traces, win.n)
-    return g, targets_lib.retrace_trace_length(traces, win.n)
+    return g, targets_lib.retrace_reach(traces, win.n)
 
 
 def n_distribution(buffer: buffer_lib.BufferState, key: jax.Array, window: int, update_count,
@@ -292,8 +292,8 @@ def chunk_metrics(m: dict, *, env_steps, updates, eval_return, finite_of, extra_
         q_mean=mean_learning(m["q_mean"]),
         finite=all_finite(finite_of),
     )
-    if "trace_length" in m:  # the steps a target really uses (Retrace: its traces cut it short)
-        out["mean_trace_length"] = mean_learning(m["trace_length"])
+    if "trace_reach" in m:  # the steps a target really uses (Retrace: its traces cut it short)
+        out["mean_trace_reach"] = mean_learning(m["trace_reach"])
     out.update({name: mean_learning(m[name]) for name in extra_means})
     out.update(extra)
     return out

@@ -101,7 +101,7 @@ class DQNConfig(RunConfig):
                 raise ConfigError(f"--{name.replace('_', '-')} must be in [0, 1], got {v}")
 
 
-_METRICS = ("loss", "q_mean", "n_effective", "policy_age", "trace_length", "learning", "episodes",
+_METRICS = ("loss", "q_mean", "n_effective", "policy_age", "trace_reach", "learning", "episodes",
             "episode_return_sum")
 
 
@@ -155,10 +155,10 @@ def evaluate_discrete(env, policy_fn, key, num_episodes: int, max_steps: int):
 
 
 def make_target(config: DQNConfig, q_values, window: int):
-    """``target(params, target_params, buf, win) -> (G [B], trace lengths [B], network evaluations
+    """``target(params, target_params, buf, win) -> (G [B], trace reaches [B], network evaluations
     per sample)`` for ``config.target`` on windows ``win`` of ``buffer.sample``;
-    ``q_values(params, obs)``.  The trace length is the n of n-step and adaptive and
-    ``targets.retrace_trace_length`` for Retrace.
+    ``q_values(params, obs)``.  The reach is the n of n-step and adaptive and
+    ``targets.retrace_reach`` for Retrace.
 
     n-step and adaptive (paper Eq. 1, with the n of Eq. 7 in ``win.n``): the masked-discount sum
     of the window's rewards plus ``gamma^n Q_target(s_n, argmax_a Q(s_n, a))`` where step n - 1
@@ -184,9 +184,9 @@ def make_target(config: DQNConfig, q_values, window: int):
         v_boot = jnp.sum(
             epsilon_greedy_probs(q_values(params, boot_obs), config.target_epsilon)
             * q_values(target_params, boot_obs), axis=-1)
-        g, trace_length = discrete_retrace(q_values(target_params, obs_w), pi_w, v_boot, buf, win,
+        g, trace_reach = discrete_retrace(q_values(target_params, obs_w), pi_w, v_boot, buf, win,
                                            config.gamma, config.retrace_lambda)
-        return g, trace_length, 2 * window + 2
+        return g, trace_reach, 2 * window + 2
 
     return retrace_target if config.target == "retrace" else nstep_target
 
@@ -251,7 +251,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
                                 n_max=variant.n_max, decay=variant.decay)
         obs0 = buffer_lib.gather(buf, win, "obs")
         a0 = buffer_lib.gather(buf, win, "action")
-        g, trace_length, _ = compute_target(state.params, state.target_params, buf, win)
+        g, trace_reach, _ = compute_target(state.params, state.target_params, buf, win)
         g = jax.lax.stop_gradient(g)
 
         def loss_fn(params):
@@ -267,12 +267,12 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
                               update_count=state.update_count + 1)
         metrics = dict(loss=loss, q_mean=jnp.mean(q), n_effective=jnp.mean(win.n.astype(jnp.float32)),
                        policy_age=jnp.mean(win.policy_age.astype(jnp.float32)),
-                       trace_length=jnp.mean(trace_length))
+                       trace_reach=jnp.mean(trace_reach))
         return state, metrics
 
     zero_update_metrics = dict(loss=jnp.float32(0), q_mean=jnp.float32(0),
                                n_effective=jnp.float32(0), policy_age=jnp.float32(0),
-                               trace_length=jnp.float32(0))
+                               trace_reach=jnp.float32(0))
 
     # ------------------------------------------------------------------------------ one iteration
     def iteration(state: DQNState, variant: TargetParams, it):

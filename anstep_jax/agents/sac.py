@@ -63,7 +63,7 @@ from anstep_jax.config import ConfigError, RunConfig, _f
 LOG_2 = math.log(2.0)
 # The metrics of one update, in the order of ``update_from_noise``'s metric vector.
 UPDATE_METRICS = ("loss", "actor_loss", "q_mean", "alpha", "entropy", "target_mean", "n_effective",
-                  "policy_age", "trace_length")
+                  "policy_age", "trace_reach")
 # The state fields an update changes (the learner); everything else belongs to acting and replay.
 LEARNER_FIELDS = ("params", "target_critic", "actor_opt", "critic_opt", "alpha_opt", "update_count")
 # The CUDA stream ``--update-stream 1`` names (SACConfig.update_stream); 0 is XLA's default stream.
@@ -298,9 +298,9 @@ class SACParts:
     ``(key, params, target_critic, obs_norm, buffer, window, alpha) -> [B] targets``;
     ``target_noise(key, B, T)`` draws the target's random numbers (a pytree) and
     ``target_from_noise`` is the configured target with them given (first argument the noise),
-    returning ``(targets [B], trace lengths [B])`` such that
-    ``target(key, ...) == target_from_noise(target_noise(key, B, T), ...)[0]``; the trace length is
-    the n of n-step and adaptive and ``targets.retrace_trace_length`` for Retrace."""
+    returning ``(targets [B], trace reaches [B])`` such that
+    ``target(key, ...) == target_from_noise(target_noise(key, B, T), ...)[0]``; the reach is
+    the n of n-step and adaptive and ``targets.retrace_reach`` for Retrace."""
 
     env: envs_lib.Env
     actor_net: networks.TanhGaussianActor
@@ -397,7 +397,7 @@ def build(config: SACConfig, window: int | None = None) -> SACParts:
         g = targets_lib.retrace_return(
             q_taken, v_next, reward, buffer_lib.discounts(win, config.gamma), traces, win.n
         )
-        return g, targets_lib.retrace_trace_length(traces, win.n)
+        return g, targets_lib.retrace_reach(traces, win.n)
 
     def with_key(noise_fn, from_noise):
         def target(key, params, target_critic, obs_norm, buf, win, alpha):
@@ -544,7 +544,7 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
         obs0 = buffer_lib.gather(buf, win, "obs")
         a0 = buffer_lib.gather(buf, win, "action")
         alpha = jnp.exp(params.log_alpha)
-        g, trace_length = jax.lax.stop_gradient(parts.target_from_noise(
+        g, trace_reach = jax.lax.stop_gradient(parts.target_from_noise(
             noise["target"], params, state.target_critic, obs_norm, buf, win, alpha))
 
         def critic_loss_fn(critic_params):
@@ -567,7 +567,7 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
 
         # The per-sample means of the metrics (and of log pi, for the temperature) in one reduction.
         means = jnp.mean(jnp.stack([q[:, 0], q[:, 1], g, logp, win.n.astype(jnp.float32),
-                                    win.policy_age.astype(jnp.float32), trace_length]), axis=1)
+                                    win.policy_age.astype(jnp.float32), trace_reach]), axis=1)
         entropy = -means[3]
         if config.autotune:
             # d/d log_alpha of exp(log_alpha) * E[-log pi - target_entropy] (log pi held fixed).

@@ -271,19 +271,19 @@ def make_trainer(config: TabularConfig, window: int | None = None) -> Trainer:
                                 n_max=variant.n_max, decay=variant.decay)
         s0 = table.index(buffer_lib.gather(buf, win, "obs"))
         a0 = buffer_lib.gather(buf, win, "action")
-        g, trace_length = compute_target(state.q, buf, win)
+        g, trace_reach = compute_target(state.q, buf, win)
         q_before = state.q[s0, a0]
         q = table_update(state.q, s0, a0, g, config.alpha)
         state = state.replace(q=q, update_count=state.update_count + 1)
         metrics = dict(loss=jnp.mean(0.5 * (g - q_before) ** 2), q_mean=jnp.mean(q_before),
                        n_effective=jnp.mean(win.n.astype(jnp.float32)),
                        policy_age=jnp.mean(win.policy_age.astype(jnp.float32)),
-                       trace_length=jnp.mean(trace_length))
+                       trace_reach=jnp.mean(trace_reach))
         return state, metrics
 
     zero_update_metrics = dict(loss=jnp.float32(0), q_mean=jnp.float32(0),
                                n_effective=jnp.float32(0), policy_age=jnp.float32(0),
-                               trace_length=jnp.float32(0))
+                               trace_reach=jnp.float32(0))
 
     def iteration(state: TabularState, variant: TargetParams, it):
         key, k_act, k_explore, k_env, k_upd = jax.random.split(state.key, 5)
