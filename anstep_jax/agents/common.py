@@ -288,12 +288,12 @@ def chunk_metrics(m: dict, *, env_steps, updates, eval_return, finite_of, extra_
                                jnp.sum(m["episode_return_sum"]) / jnp.maximum(episodes, 1.0), jnp.nan),
         mean_n_effective=mean_learning(m["n_effective"]),
         mean_policy_age=mean_learning(m["policy_age"]),
+        # the steps a target really uses: n, or fewer where Retrace's traces cut the window short
+        mean_trace_reach=mean_learning(m["trace_reach"]),
         loss=mean_learning(m["loss"]),
         q_mean=mean_learning(m["q_mean"]),
         finite=all_finite(finite_of),
     )
-    if "trace_reach" in m:  # the steps a target really uses (Retrace: its traces cut it short)
-        out["mean_trace_reach"] = mean_learning(m["trace_reach"])
     out.update({name: mean_learning(m[name]) for name in extra_means})
     out.update(extra)
     return out
