@@ -424,19 +424,23 @@ def _n_summary(metrics, labels: list[str] | None = None) -> str:
     ``labels`` (one per row) naming several variants, the mean is given per variant for up to
     six of them (``n_eff adaptive 1.58 | n=3 2.98``): a mean over a sweep's fixed and adaptive
     rows together says nothing about either.  Where the trace reach differs from the window
-    (Retrace), its mean follows (``reach 3.21``)."""
+    (Retrace), its mean follows, per variant in the same way (``reach 3.21``)."""
     parts = []
     if "mean_n_effective" in metrics and np.max(np.asarray(metrics.get("updates", 1))) > 0:
         n_eff = np.asarray(metrics["mean_n_effective"], np.float64)
         names = list(dict.fromkeys(labels)) if labels is not None else []
-        if 1 < len(names) <= 6 and len(labels) == n_eff.shape[0]:
+        per_variant = 1 < len(names) <= 6 and len(labels) == n_eff.shape[0]
+
+        def mean_of(values):
+            if not per_variant:
+                return f"{np.mean(values):.2f}"
             of = np.asarray(labels)
-            parts.append("n_eff " + " | ".join(f"{v} {np.mean(n_eff[of == v]):.2f}" for v in names))
-        else:
-            parts.append(f"n_eff {np.mean(n_eff):.2f}")
+            return " | ".join(f"{v} {np.mean(values[of == v]):.2f}" for v in names)
+
+        parts.append("n_eff " + mean_of(n_eff))
         trace = np.asarray(metrics.get("mean_trace_reach", n_eff), np.float64)
         if not np.allclose(trace, n_eff):  # Retrace: its traces cut the window short
-            parts.append(f"reach {np.mean(trace):.2f}")
+            parts.append("reach " + mean_of(trace))
     if "n_effective_p10" in metrics:
         lo, hi = np.asarray(metrics["n_effective_p10"]), np.asarray(metrics["n_effective_p90"])
         if np.isfinite(lo).any():

@@ -713,6 +713,10 @@ def test_progress_n_summary():
     assert run_lib._n_summary(dict(after, mean_trace_reach=np.array([3.0, 4.0]))) == "n_eff 3.50, n p10-p90 1-8"
     retrace = dict(after, mean_trace_reach=np.array([1.25, 2.0]))
     assert run_lib._n_summary(retrace) == "n_eff 3.50, reach 1.62, n p10-p90 1-8"
+    # a sweep with Retrace rows: the reach per variant too (n-step rows show their n there)
+    mixed = dict(rows, mean_trace_reach=np.array([1.5, 1.7, 1.25, 1.75]))
+    assert (run_lib._n_summary(mixed, ["adaptive", "adaptive", "retrace", "retrace"])
+            == "n_eff adaptive 1.60 | retrace 2.98, reach adaptive 1.60 | retrace 1.50")
 
 
 def test_resume_of_a_run_older_than_a_config_field(tmp_path):
