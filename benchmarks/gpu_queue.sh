@@ -41,11 +41,11 @@
 #   concurrent_sac ~380 s the 48-row hopper, walker2d and ant programs each alone, then all three at
 #                         once (100-step episodes, so a lockstep chunk is 100 iterations; the cost of an
 #                         iteration is brax's setting's)
-#   seeds_sac     ~260 s  issue 5: 8 seeds of SAC n = 1 in one program against one seed (the 1.5x goal),
-#                         one timed 64k-step chunk each of sac_halfcheetah_8seeds.yaml at brax's setting
+#   seeds_sac     ~360 s  issue 5: 8 seeds of SAC n = 1 in one program against one seed (the 1.5x goal),
+#                         one timed 128k-step chunk each (lockstep evaluation needs a whole 1,000-step episode of 128 envs per chunk) of sac_halfcheetah_8seeds.yaml
 #                         (never the run's last, so without its final sequential evaluation);
 #                         its "min per game" column estimates the 8-seed 1M-step run at the chunk's rate
-#                         (the 5-minute goal; compile excluded, one lockstep evaluation per 64k steps
+#                         (the 5-minute goal; compile excluded, one lockstep evaluation per 128k steps
 #                         where the config has one per 256k)
 #   trace_sac     ~320 s  how long Retrace's traces are on halfcheetah (the mean_trace_reach column,
 #                         unmeasured there): sac_halfcheetah_retrace.yaml's 8 seeds for 256k steps
@@ -95,7 +95,7 @@ for p in ${PARTS:-$ALL}; do
     precision_minatar) part $p 110 bash -c 'timeout $T python benchmarks/bench_minatar.py --field matmul_precision --values default,highest --chunk-steps 50000 --chunks 2 --out $OUT/precision_minatar > $OUT/precision_minatar.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_minatar.log' ;;
     precision_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --field matmul_precision --values default,highest --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/precision_sac > $OUT/precision_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_sac.log' ;;
     concurrent_sac) part $p 380 bash -c 'timeout $T python benchmarks/bench_concurrent.py --configs experiments/configs/sac_hopper.yaml,experiments/configs/sac_walker2d.yaml,experiments/configs/sac_ant.yaml --set episode_length=100 --chunk-steps 12800 --alone-s 30 --together-s 90 --full-steps 1024000 --ready-timeout 300 --out $OUT/concurrent_sac > $OUT/concurrent_sac.log 2>&1; echo "  rc=$?"; tail -n 8 $OUT/concurrent_sac.log' ;;
-    seeds_sac) part $p 260 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field seeds --values 1,8 --chunk-steps 64000 --chunks 1 --full-steps 1024000 --out $OUT/seeds_sac > $OUT/seeds_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/seeds_sac.log' ;;
+    seeds_sac) part $p 360 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field seeds --values 1,8 --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/seeds_sac > $OUT/seeds_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/seeds_sac.log' ;;
     trace_sac) part $p 320 bash -c 'timeout $T python experiments/sweep.py experiments/configs/sac_halfcheetah_retrace.yaml --steps 256000 --set eval_every=128000 --set checkpoint_every=0 --out /tmp/trace_sac > $OUT/trace_sac.log 2>&1; echo "  rc=$?"; mkdir -p $OUT/trace_sac; cp /tmp/trace_sac/{metrics.csv,summary.json,config.json} $OUT/trace_sac/ 2>/dev/null; grep -v "^\s*$" $OUT/trace_sac.log | tail -n 4 | cut -c1-300' ;;
     pooled_reset_sac) part $p 330 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field reset_every --values 0,16 --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/pooled_reset_sac > $OUT/pooled_reset_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/pooled_reset_sac.log' ;;
     cb_sac) part $p 420 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor,ours --update-variants n=1 --update-reps 640 --steps 256000 --num-evals 2 --out $OUT/cb_sac/$s > $OUT/cb_sac_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||chunk|compiled|Error" $OUT/cb_sac_$s.log | tail -n 9 | cut -c1-300; done' ;;
