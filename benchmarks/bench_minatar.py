@@ -29,6 +29,9 @@ CPU first (``--set num_envs=4 --set episode_length=50 --set batch_size=16 --set 
 --set learning_starts=64 --set updates_per_iter=1 --set hidden=16 --set eval_episodes=2
 --chunk-steps 400``). With ``--field seeds`` the rows differ between settings: compare the wall time per chunk
 (``chunk_s``; 8 seeds within 1.5x of one is issue 5's goal), not the env steps/s over all rows.
+``--check`` validates every setting exactly as a real run would and exits, compiling nothing
+(``tests/test_benchmarks.py`` runs it on every bench_minatar part of ``gpu_queue.sh``: a chunk
+shorter than one lockstep evaluation episode is refused here, not on the GPU).
 
 ``index_barrier`` is not a config field: ``off`` builds the program with ``buffer._take`` as it
 was before session 10 (no ``optimization_barrier`` on the read index), the baseline of that fix.
@@ -136,6 +139,8 @@ def main(argv=None) -> int:
                     help="change a config field of every setting (repeatable), e.g. for a small CPU check")
     ap.add_argument("--quick", action="store_true", help="tiny sizes for a CPU check")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--check", action="store_true",
+                    help="validate every setting (as before a real run) and exit, compiling nothing")
     a = ap.parse_args(argv)
     try:
         spec = load_file(a.config)
@@ -166,6 +171,9 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"bench_minatar: error: {e}", file=sys.stderr)
         return 2
+    if a.check:
+        print(f"bench_minatar: {len(values)} settings of {Path(a.config).name} valid")
+        return 0
     # A code setting stays on around every call of its program, not only while it is traced: jit's
     # cache key holds some settings (matmul precision), and a call outside would retrace the program.
     def setting(v: str):

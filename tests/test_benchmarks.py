@@ -245,3 +245,44 @@ def test_bench_minatar_matmul_precision_setting_reaches_the_traced_program(tmp_p
                        "--chunk-steps", "600", "--chunks", "2", "--out", str(tmp_path)]) == 0
     rows = json.loads((tmp_path / "bench_minatar.json").read_text())["rows"]
     assert [(r["value"], r["compiled_versions"]) for r in rows] == [("default", 1), ("highest", 1)]
+
+
+def _queue_bench_minatar_calls():
+    """Every ``bench_minatar.py`` command line of ``gpu_queue.sh`` as an argv, its loop variables
+    expanded over the values its loop gives them and ``$OUT`` left as a placeholder."""
+    import re
+    import shlex
+
+    text = (ROOT / "benchmarks" / "gpu_queue.sh").read_text()
+    calls = []
+    for line in text.splitlines():
+        if line.lstrip().startswith("#"):
+            continue
+        loops = dict(re.findall(r"for (\w+) in ([^;]+);", line))
+        for cmd in re.findall(r"python benchmarks/bench_minatar\.py([^>;]*)", line):
+            names = [n for n in loops if "$" + n in cmd or "${" + n + "}" in cmd]
+            assert len(names) <= 1, line
+            for value in (loops[names[0]].split() if names else [None]):
+                expanded = cmd if value is None else cmd.replace("${" + names[0] + "}", value).replace(
+                    "$" + names[0], value)
+                calls.append(shlex.split(expanded))
+    return calls
+
+
+def test_the_queue_bench_minatar_parts_pass_the_benchmark_checks(tmp_path):
+    """Each part of gpu_queue.sh that runs bench_minatar.py passes its checks on the CPU (``--check``:
+    the validation of a real run, nothing compiled), so no device call is spent on a part the
+    benchmark refuses (session 29's first call: a 64k-step chunk, shorter than one lockstep
+    evaluation of 128 envs x 1,000 steps)."""
+    calls = _queue_bench_minatar_calls()
+    assert len(calls) >= 10  # the parse found the queue's parts (pooled_reset_games: one per game)
+    bench = load("bench_minatar")
+    for argv in calls:
+        argv = [str(tmp_path / "out") if a.startswith("$OUT") else
+                str(ROOT / a) if a.startswith("experiments/") else a for a in argv]
+        assert bench.main(argv + ["--check"]) == 0, " ".join(argv)
+    assert not (tmp_path / "out").exists()
+    # and the check refuses what a real run would (the chunk of session 29's first call)
+    bad = ["--config", str(ROOT / "experiments/configs/sac_halfcheetah_8seeds.yaml"), "--only", "n=1", "--field",
+           "seeds", "--values", "1,8", "--chunk-steps", "64000", "--out", str(tmp_path / "x"), "--check"]
+    assert bench.main(bad) == 2
