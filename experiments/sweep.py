@@ -83,6 +83,8 @@ def main(argv=None) -> int:
                     help="override a field of the file's config (repeatable), e.g. --set conv_impl=matmul")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--overwrite", action="store_true")
+    ap.add_argument("--check", action="store_true",
+                    help="check the file, options and --out as a run would, then exit: nothing compiled or written")
     args = ap.parse_args(argv)
     try:
         spec = load_file(args.spec, what="the experiment file")
@@ -96,6 +98,11 @@ def main(argv=None) -> int:
         agent, mod, base, variants, window = build(spec, overrides)
         from anstep_jax import run as run_lib
 
+        if args.check:
+            run_lib.prepare_out_dir(args.out, args.resume, args.overwrite)
+            print(f"sweep: {args.spec} valid: {agent}, {len(variants)} variant{'s' * (len(variants) != 1)} x {base.seeds} seeds "
+                  f"= {len(variants) * base.seeds} rows, {base.steps:,} steps each, --out {args.out}")
+            return 0
         summary = run_lib.run(agent, base, mod.make_trainer, variants=variants, window=window)
     except ConfigError as e:
         print(f"sweep: error: {e}", file=sys.stderr)

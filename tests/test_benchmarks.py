@@ -247,8 +247,8 @@ def test_bench_minatar_matmul_precision_setting_reaches_the_traced_program(tmp_p
     assert [(r["value"], r["compiled_versions"]) for r in rows] == [("default", 1), ("highest", 1)]
 
 
-def _queue_bench_minatar_calls():
-    """Every ``bench_minatar.py`` command line of ``gpu_queue.sh`` as an argv, its loop variables
+def _queue_calls(script: str = "benchmarks/bench_minatar.py"):
+    """Every ``python SCRIPT`` command line of ``gpu_queue.sh`` as an argv, its loop variables
     expanded over the values its loop gives them and ``$OUT`` left as a placeholder."""
     import re
     import shlex
@@ -259,7 +259,7 @@ def _queue_bench_minatar_calls():
         if line.lstrip().startswith("#"):
             continue
         loops = dict(re.findall(r"for (\w+) in ([^;]+);", line))
-        for cmd in re.findall(r"python benchmarks/bench_minatar\.py([^>;]*)", line):
+        for cmd in re.findall(r"python " + re.escape(script) + r"([^>;]*)", line):
             names = [n for n in loops if "$" + n in cmd or "${" + n + "}" in cmd]
             assert len(names) <= 1, line
             for value in (loops[names[0]].split() if names else [None]):
@@ -274,7 +274,7 @@ def test_the_queue_bench_minatar_parts_pass_the_benchmark_checks(tmp_path):
     the validation of a real run, nothing compiled), so no device call is spent on a part the
     benchmark refuses (session 29's first call: a 64k-step chunk, shorter than one lockstep
     evaluation of 128 envs x 1,000 steps)."""
-    calls = _queue_bench_minatar_calls()
+    calls = _queue_calls()
     assert len(calls) >= 10  # the parse found the queue's parts (pooled_reset_games: one per game)
     bench = load("bench_minatar")
     for argv in calls:
@@ -286,3 +286,14 @@ def test_the_queue_bench_minatar_parts_pass_the_benchmark_checks(tmp_path):
     bad = ["--config", str(ROOT / "experiments/configs/sac_halfcheetah_8seeds.yaml"), "--only", "n=1", "--field",
            "seeds", "--values", "1,8", "--chunk-steps", "64000", "--out", str(tmp_path / "x"), "--check"]
     assert bench.main(bad) == 2
+    # the queue's sweep.py parts likewise (sweep.py --check: file, options and --out, nothing run)
+    sweep_calls = _queue_calls("experiments/sweep.py")
+    assert sweep_calls
+    sweep = load_script("experiments", "sweep")
+    for i, argv in enumerate(sweep_calls):
+        out = argv.index("--out") + 1
+        argv = [str(ROOT / a) if a.startswith("experiments/") else a for a in argv]
+        argv[out] = str(tmp_path / f"sweep{i}")
+        assert sweep.main(argv + ["--check"]) == 0, " ".join(argv)
+        assert not (tmp_path / f"sweep{i}").exists()
+

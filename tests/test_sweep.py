@@ -89,6 +89,24 @@ def test_bad_sweep_file_exits_2_before_writing(tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
+def test_sweep_check_validates_without_running(tmp_path, capsys):
+    """``--check``: the file, options and --out checked as a run would check them; nothing is
+    compiled or written, and what a run would refuse, the check refuses with the same line."""
+    cfg = str(ROOT / "experiments" / "configs" / "cartpole.yaml")
+    assert sweep.main([cfg, "--out", str(tmp_path / "r"), "--seeds", "3", "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "valid: dqn, 3 variants x 3 seeds = 9 rows" in out
+    assert not (tmp_path / "r").exists()
+    assert sweep.main([cfg, "--out", str(tmp_path / "r"), "--only", "nope", "--check"]) == 2
+    assert "--only: no variant 'nope'" in capsys.readouterr().err
+    # an --out that holds a run is refused, and the run is left alone
+    fake_run(tmp_path / "held")
+    before = sorted(p.name for p in (tmp_path / "held").iterdir())
+    assert sweep.main([cfg, "--out", str(tmp_path / "held"), "--check"]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "held").iterdir()) == before
+
+
 def test_state_too_big_for_the_device_is_refused_before_writing(tmp_path, monkeypatch):
     monkeypatch.setattr(run_lib, "device_memory_bytes", lambda: 1024)
     with pytest.raises(ConfigError, match="GiB per device"):
