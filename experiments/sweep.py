@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--overwrite", action="store_true")
     ap.add_argument("--check", action="store_true",
-                    help="check the file, options and --out as a run would, then exit: nothing compiled or written")
+                    help="check the file, options and --out as a run does, then exit: nothing built, compiled or written")
     args = ap.parse_args(argv)
     try:
         spec = load_file(args.spec, what="the experiment file")

@@ -90,8 +90,8 @@ def test_bad_sweep_file_exits_2_before_writing(tmp_path, capsys):
 
 
 def test_sweep_check_validates_without_running(tmp_path, capsys):
-    """``--check``: the file, options and --out checked as a run would check them; nothing is
-    compiled or written, and what a run would refuse, the check refuses with the same line."""
+    """``--check``: the file, options and --out checked as a run checks them; nothing is built,
+    compiled or written, and what those checks refuse in a run, the check refuses with the same line."""
     cfg = str(ROOT / "experiments" / "configs" / "cartpole.yaml")
     assert sweep.main([cfg, "--out", str(tmp_path / "r"), "--seeds", "3", "--check"]) == 0
     out = capsys.readouterr().out
