@@ -3,7 +3,7 @@
     anstep dqn --env Breakout-MinAtar --target adaptive --seeds 8 --steps 5000000 --out runs/x
     anstep sac --env halfcheetah --target nstep --n 4 --seeds 4 --out runs/y
     anstep demo                      # adaptive vs fixed n, DQN on CartPole, a few CPU minutes
-    anstep plot runs/x runs/y --png curves.png
+    anstep plot runs/x runs/y --png curves.png [--metric mean_n_effective]
     anstep compare runs/x runs/y
 
 Exit codes: 0 success, 2 bad input (one line, nothing compiled or written), 3 non-finite training
@@ -155,6 +155,9 @@ def build_parser(load: str | None = "all") -> argparse.ArgumentParser:
     plot.add_argument("runs", nargs="+", help="run directories")
     plot.add_argument("--png", default="curves.png", help="output PNG (default: curves.png)")
     plot.add_argument("--title", default="", help="figure title")
+    plot.add_argument("--metric", default="eval_return",
+                      help="metrics.csv column to plot (default eval_return; e.g. mean_n_effective, "
+                           "mean_trace_reach, mean_policy_age, loss, q_mean)")
 
     compare = sub.add_parser("compare", allow_abbrev=False, help="final-return table of several runs")
     compare.add_argument("runs", nargs="+", help="run directories")
@@ -243,7 +246,12 @@ def main(argv=None) -> int:
             _check_runs(args.runs)
             if not Path(args.png).absolute().parent.is_dir():
                 raise ConfigError(f"--png {args.png}: its directory does not exist")
-            print(plotting.plot_curves(args.runs, args.png, title=args.title))
+            for d in args.runs:
+                have = plotting.metric_columns(d)
+                if args.metric not in have:
+                    raise ConfigError(f"--metric {args.metric}: {d} has no values of it "
+                                      f"(it has {', '.join(have)})")
+            print(plotting.plot_curves(args.runs, args.png, title=args.title, column=args.metric))
             return 0
         if args.command == "compare":
             from anstep_jax import plotting

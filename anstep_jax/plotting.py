@@ -8,16 +8,33 @@ from pathlib import Path
 
 import numpy as np
 
+# metrics.csv columns that are not a per-chunk number to plot against env steps
+NOT_PLOTTABLE = ("chunk", "env_steps", "seed", "variant", "eval_env_steps")
 
-def read_curves(run_dir: Path | str) -> dict[str, dict[int, dict[int, float]]]:
-    """``{variant: {seed: {env_steps: eval_return}}}`` from one run's metrics.csv; the steps are
-    those of the evaluated policy (``eval_env_steps``, where the run has it)."""
+
+def read_curves(run_dir: Path | str, column: str = "eval_return") -> dict[str, dict[int, dict[int, float]]]:
+    """``{variant: {seed: {env_steps: value}}}`` of one metrics.csv column (default the evaluation
+    return).  The evaluation return is placed at the env steps of the evaluated policy
+    (``eval_env_steps``, where the run has it); a training metric (``mean_n_effective``,
+    ``mean_trace_reach``, ``loss``, ...: a mean over the chunk) at the chunk's end.  Blank cells (a
+    column added after the run was made) are left out."""
     out: dict[str, dict[int, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
     with (Path(run_dir) / "metrics.csv").open() as fh:
         for row in csv.DictReader(fh):
-            steps = int(row.get("eval_env_steps") or row["env_steps"])
-            out[row["variant"]][int(row["seed"])][steps] = float(row["eval_return"])
+            if not row.get(column):
+                continue
+            at_eval = column == "eval_return" and row.get("eval_env_steps")
+            steps = int(row["eval_env_steps"] if at_eval else row["env_steps"])
+            out[row["variant"]][int(row["seed"])][steps] = float(row[column])
     return out
+
+
+def metric_columns(run_dir: Path | str) -> list[str]:
+    """The columns of a run's metrics.csv that :func:`read_curves` can plot (those with a value)."""
+    with (Path(run_dir) / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    names = list(rows[0]) if rows else []
+    return [c for c in names if c not in NOT_PLOTTABLE and any(r.get(c) for r in rows)]
 
 
 def merge_curves(run_dirs) -> dict[str, dict[int, dict[int, float]]]:
@@ -75,8 +92,10 @@ def curve_arrays(seed_curves: dict[int, dict[int, float]]) -> tuple[np.ndarray, 
     return np.array(steps), mat
 
 
-def plot_curves(run_dirs, png_path, title: str = "", prefix_runs: bool = True) -> Path:
-    """Mean eval return and 95% bootstrap band over seeds for every (run, variant)."""
+def plot_curves(run_dirs, png_path, title: str = "", prefix_runs: bool = True,
+                column: str = "eval_return") -> Path:
+    """Mean eval return (or another metrics.csv ``column``) and 95% bootstrap band over seeds for
+    every (run, variant)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -85,8 +104,11 @@ def plot_curves(run_dirs, png_path, title: str = "", prefix_runs: bool = True) -
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     multi = prefix_runs and len(run_dirs) > 1
     if prefix_runs:  # one curve per (run, variant)
-        curves = [(f"{Path(d).name}: {v}" if multi else v, seeds) for d in run_dirs for v, seeds in read_curves(d).items()]
+        curves = [(f"{Path(d).name}: {v}" if multi else v, seeds) for d in run_dirs
+                  for v, seeds in read_curves(d, column).items()]
     else:  # one curve per variant, its seeds pooled across the runs
+        if column != "eval_return":
+            raise ValueError("prefix_runs=False pools seeds of evaluation returns only")
         curves = list(merge_curves(run_dirs).items())
     for label, seeds in curves:
         steps, mat = curve_arrays(seeds)
@@ -97,7 +119,7 @@ def plot_curves(run_dirs, png_path, title: str = "", prefix_runs: bool = True) -
         (line,) = ax.plot(steps, mean, label=f"{label} ({mat.shape[0]} seeds)")
         ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
     ax.set_xlabel("environment steps per seed")
-    ax.set_ylabel("evaluation return")
+    ax.set_ylabel("evaluation return" if column == "eval_return" else column)
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)

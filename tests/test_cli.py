@@ -132,6 +132,39 @@ def test_plot_two_runs(two_runs, tmp_path, capsys):
         assert (run / "curve.png").stat().st_size > 1000
 
 
+def test_plot_a_training_metric(two_runs, tmp_path, capsys):
+    """``--metric`` plots any per-chunk column (here the effective n) at the chunks' env steps;
+    a column a run has no values of is one line, before any file is written."""
+    import csv
+
+    from anstep_jax import plotting
+
+    curves = plotting.read_curves(two_runs[1], "mean_n_effective")
+    with (two_runs[1] / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {(r["variant"], int(r["seed"]), int(r["env_steps"])): float(r["mean_n_effective"]) for r in rows} == {
+        (v, seed, t): x for v, seeds in curves.items() for seed, c in seeds.items() for t, x in c.items()}
+    png = tmp_path / "n.png"
+    assert cli.main(["plot", *map(str, two_runs), "--metric", "mean_n_effective", "--png", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    capsys.readouterr()
+    assert cli.main(["plot", str(two_runs[0]), "--metric", "variant", "--png", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--metric variant" in err[0] and "mean_n_effective" in err[0]
+    # a run older than a column: blank cells are left out, and a column with none is refused
+    old = tmp_path / "old"
+    old.mkdir()
+    header = list(rows[0])
+    with (old / "metrics.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, header)
+        w.writeheader()
+        w.writerows({**r, "mean_trace_reach": ""} for r in rows)
+    assert plotting.read_curves(old, "mean_trace_reach") == {}
+    assert cli.main(["plot", str(old), "--metric", "mean_trace_reach", "--png", str(tmp_path / "y.png")]) == 2
+    assert "has no values of it" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists() and not (tmp_path / "y.png").exists()
+
+
 def test_compare_two_runs(two_runs, capsys):
     assert cli.main(["compare", *map(str, two_runs)]) == 0
     out = capsys.readouterr().out.strip().splitlines()
