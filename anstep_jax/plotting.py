@@ -37,14 +37,14 @@ def metric_columns(run_dir: Path | str) -> list[str]:
     return [c for c in names if c not in NOT_PLOTTABLE and any(r.get(c) for r in rows)]
 
 
-def merge_curves(run_dirs) -> dict[str, dict[int, dict[int, float]]]:
+def merge_curves(run_dirs, column: str = "eval_return") -> dict[str, dict[int, dict[int, float]]]:
     """``read_curves`` of several runs of one task, a variant's seeds pooled across them (more
     seeds of a cell, run later as a program of their own). A seed of one variant in two runs is an
     error: the runs would be counted twice."""
     out: dict[str, dict[int, dict[int, float]]] = {}
     came_from: dict[tuple[str, int], Path] = {}
     for run_dir in run_dirs:
-        for variant, seeds in read_curves(run_dir).items():
+        for variant, seeds in read_curves(run_dir, column).items():
             pooled = out.setdefault(variant, {})
             twice = sorted(set(pooled) & set(seeds))
             if twice:
@@ -107,9 +107,7 @@ def plot_curves(run_dirs, png_path, title: str = "", prefix_runs: bool = True,
         curves = [(f"{Path(d).name}: {v}" if multi else v, seeds) for d in run_dirs
                   for v, seeds in read_curves(d, column).items()]
     else:  # one curve per variant, its seeds pooled across the runs
-        if column != "eval_return":
-            raise ValueError("prefix_runs=False pools seeds of evaluation returns only")
-        curves = list(merge_curves(run_dirs).items())
+        curves = list(merge_curves(run_dirs, column).items())
     for label, seeds in curves:
         steps, mat = curve_arrays(seeds)
         if len(steps) == 0:

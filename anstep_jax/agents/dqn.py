@@ -185,7 +185,7 @@ def make_target(config: DQNConfig, q_values, window: int):
             epsilon_greedy_probs(q_values(params, boot_obs), config.target_epsilon)
             * q_values(target_params, boot_obs), axis=-1)
         g, trace_reach = discrete_retrace(q_values(target_params, obs_w), pi_w, v_boot, buf, win,
-                                           config.gamma, config.retrace_lambda)
+                                          config.gamma, config.retrace_lambda)
         return g, trace_reach, 2 * window + 2
 
     return retrace_target if config.target == "retrace" else nstep_target
