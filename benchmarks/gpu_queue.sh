@@ -38,6 +38,8 @@
 #   precision_minatar ~110 s the 24-row Breakout program traced at matmul precision default (TF32 may
 #                         be used) and highest (JAX_DEFAULT_MATMUL_PRECISION=highest), side by side
 #   precision_sac ~300 s  the same for the 16-row halfcheetah program, one timed 128k-step chunk each
+#   precision_sac_updates ~180 s one SAC update (n = 1, adaptive n_max 32; brax's halfcheetah setting)
+#                         timed at precision default and highest, each in its own process (session 30: 1.34x)
 #   concurrent_sac ~380 s the 48-row hopper, walker2d and ant programs each alone, then all three at
 #                         once (100-step episodes, so a lockstep chunk is 100 iterations; the cost of an
 #                         iteration is brax's setting's)
@@ -70,7 +72,7 @@ part() {  # part NAME ESTIMATE_S COMMAND...: run COMMAND with T (seconds it may 
   if [ "$(left)" -lt "$need" ]; then echo "== $name skipped: needs ~${need} s, $(left) s left"; return; fi
   echo "== $name ($(left) s left)"; T=$(( $(left) - 5 )) "$@"
 }
-ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac concurrent_sac seeds_sac trace_sac pooled_reset_sac cb_sac cb_sac_quick"
+ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac precision_sac_updates concurrent_sac seeds_sac trace_sac pooled_reset_sac cb_sac cb_sac_quick"
 for p in ${PARTS:-$ALL}; do  # every name checked before anything runs
   case " $ALL " in *" $p "*) ;; *) echo "unknown part $p (parts: $ALL)"; exit 2 ;; esac
 done
@@ -94,6 +96,7 @@ for p in ${PARTS:-$ALL}; do
     pooled_reset_games) part $p 100 bash -c 'E=$(( $(date +%s) + T )); for g in breakout asterix spaceinvaders seaquest; do L=$(( E - $(date +%s) )); [ $L -lt 95 ] && { echo "  $g skipped: $L s left"; continue; }; timeout $(( L < 130 ? L : 130 )) python benchmarks/bench_minatar.py --config experiments/configs/minatar_$g.yaml --field reset_every --values 0,16 --chunk-steps 50000 --chunks 2 --out $OUT/pooled_reset_$g > $OUT/pooled_reset_$g.log 2>&1; echo "  $g rc=$?"; tail -n 4 $OUT/pooled_reset_$g.log; done' ;;
     precision_minatar) part $p 110 bash -c 'timeout $T python benchmarks/bench_minatar.py --field matmul_precision --values default,highest --chunk-steps 50000 --chunks 2 --out $OUT/precision_minatar > $OUT/precision_minatar.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_minatar.log' ;;
     precision_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --field matmul_precision --values default,highest --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/precision_sac > $OUT/precision_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/precision_sac.log' ;;
+    precision_sac_updates) part $p 180 bash -c 'for p in default highest; do JAX_DEFAULT_MATMUL_PRECISION=$p timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates --update-variants "n=1,adaptive n_max=32" --update-reps 640 --out $OUT/prec_$p > $OUT/prec_$p.log 2>&1; echo "  $p rc=$?"; grep -E "^\\||Error" $OUT/prec_$p.log | tail -n 3 | cut -c1-300; done' ;;
     concurrent_sac) part $p 380 bash -c 'timeout $T python benchmarks/bench_concurrent.py --configs experiments/configs/sac_hopper.yaml,experiments/configs/sac_walker2d.yaml,experiments/configs/sac_ant.yaml --set episode_length=100 --chunk-steps 12800 --alone-s 30 --together-s 90 --full-steps 1024000 --ready-timeout 300 --out $OUT/concurrent_sac > $OUT/concurrent_sac.log 2>&1; echo "  rc=$?"; tail -n 8 $OUT/concurrent_sac.log' ;;
     seeds_sac) part $p 360 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field seeds --values 1,8 --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/seeds_sac > $OUT/seeds_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/seeds_sac.log' ;;
     trace_sac) part $p 320 bash -c 'timeout $T python experiments/sweep.py experiments/configs/sac_halfcheetah_retrace.yaml --steps 256000 --set eval_every=128000 --set checkpoint_every=0 --out /tmp/trace_sac > $OUT/trace_sac.log 2>&1; echo "  rc=$?"; mkdir -p $OUT/trace_sac; cp /tmp/trace_sac/{metrics.csv,summary.json,config.json} $OUT/trace_sac/ 2>/dev/null; grep -v "^\s*$" $OUT/trace_sac.log | tail -n 4 | cut -c1-300' ;;

@@ -109,13 +109,74 @@ def mean_probability_of_improvement(pairs) -> float:
     return float(np.mean([probability_of_improvement(a, b) for a, b in pairs]))
 
 
+def common_budget(curves_by_task: dict) -> int | None:
+    """The largest env step at which every variant of every task was evaluated (None if there is
+    none): the budget at which tasks run to different lengths can be aggregated alike."""
+    steps = [set(plotting.curve_arrays(seeds)[0].tolist()) for curves in curves_by_task.values()
+             for seeds in curves.values()]
+    common = set.intersection(*steps) if steps else set()
+    return int(max(common)) if common and max(common) > 0 else None
+
+
+def finals_at(curves: dict, step: int) -> dict:
+    """Each variant's per-seed return at the evaluation at ``step`` env steps."""
+    out = {}
+    for variant, seeds in curves.items():
+        steps, mat = plotting.curve_arrays(seeds)
+        out[variant] = mat[:, list(steps).index(step)]
+    return out
+
+
+def aggregate_section(finals_by_task: dict, heading: str) -> list[str]:
+    """IQM of min-max normalised returns across tasks (each task normalised by the min and max of
+    all its variants' seeds) and P(adaptive > the task's best fixed n), with 95% stratified
+    bootstrap intervals (seeds resampled within each task; Agarwal et al. 2021)."""
+    normalised, pois = {}, []
+    for task, finals in finals_by_task.items():
+        all_final = np.concatenate(list(finals.values()))
+        lo, hi = all_final.min(), all_final.max()
+        for v, f in finals.items():
+            normalised.setdefault(v, []).append((f - lo) / (hi - lo) if hi > lo else np.zeros_like(f))
+        adaptive = [v for v in finals if v.startswith("adaptive")]
+        fixed = [v for v in finals if v.startswith("n=")]
+        if adaptive and fixed:
+            best = max(fixed, key=lambda v: finals[v].mean())
+            for a in adaptive:  # a grid of (n_max, d) gets one row per adaptive variant
+                pois.append((task, a, best, probability_of_improvement(finals[a], finals[best]),
+                             (finals[a], finals[best])))
+    lines = []
+    if len(finals_by_task) > 1 or pois:
+        lines += [f"**{heading}** (95% intervals: stratified bootstrap, seeds resampled within each task)", "",
+                  "| variant | tasks | IQM of min-max normalised final return across tasks | 95% CI |",
+                  "|---|---|---|---|"]
+        for v, xs in normalised.items():
+            lo, hi = plotting.stratified_bootstrap_ci([(x,) for x in xs], pooled_iqm)
+            lines.append(f"| {v} | {len(xs)} | {iqm(np.concatenate(xs)):.3f} | [{lo:.3f}, {hi:.3f}] |")
+        lines.append("")
+    if pois:
+        labels = list(dict.fromkeys(a for _, a, _, _, _ in pois))
+        grid = len(labels) > 1  # several adaptive variants: name each row's
+        lines += ["| task | " + ("adaptive variant | " if grid else "") + "best fixed n | P(adaptive > best fixed n) |",
+                  "|---|---|---|" + ("---|" if grid else "")]
+        lines += [f"| {task} | " + (f"{a} | " if grid else "") + f"{best} | {p:.2f} |" for task, a, best, p, _ in pois]
+        means = []
+        for a in labels:
+            pairs = [pair for _, b, _, _, pair in pois if b == a]
+            lo, hi = plotting.stratified_bootstrap_ci(pairs, mean_probability_of_improvement)
+            means.append((f"{a} " if grid else "") + f"{mean_probability_of_improvement(pairs):.2f} [{lo:.2f}, {hi:.2f}]")
+        lines.append(f"\nMean over tasks (95% CI): {', '.join(means)}\n")
+    return lines
+
+
 def suite_section(suite_dir: Path) -> str:
     lines = [f"### {suite_dir.name}", ""]
     tasks = sorted(p for p in suite_dir.iterdir() if p.is_dir() and task_parts(p))
-    normalised, pois = {}, []
+    finals_by_task, curves_by_task, budgets = {}, {}, {}
     for task in tasks:
         curves = task_curves(task)
         rows, finals = task_table(task, curves)
+        finals_by_task[task.name], curves_by_task[task.name] = finals, curves
+        budgets[task.name] = max(r["env_steps"] for r in rows)
         lines += [f"**{task.name}**", "",
                   "| variant | seeds | env steps | final return mean | IQM | 95% CI | AUC (mean over evals) |",
                   "|---|---|---|---|---|---|---|"]
@@ -147,39 +208,20 @@ def suite_section(suite_dir: Path) -> str:
             lines += ["", f"Paired by seed ({PAIRED_REFERENCE} minus each variant; mean +- SE over the seeds both have):",
                       "", plotting.format_paired(paired, PAIRED_REFERENCE)]
         lines.append("")
-        all_final = np.concatenate(list(finals.values()))
-        lo, hi = all_final.min(), all_final.max()
-        for v, f in finals.items():
-            normalised.setdefault(v, []).append((f - lo) / (hi - lo) if hi > lo else np.zeros_like(f))
-        adaptive = [v for v in finals if v.startswith("adaptive")]
-        fixed = [v for v in finals if v.startswith("n=")]
-        if adaptive and fixed:
-            best = max(fixed, key=lambda v: finals[v].mean())
-            for a in adaptive:  # a grid of (n_max, d) gets one row per adaptive variant
-                pois.append((task.name, a, best, probability_of_improvement(finals[a], finals[best]),
-                             (finals[a], finals[best])))
         png = suite_dir / f"{task.name}.png"
         plotting.plot_curves(task_parts(task), png, title=f"{suite_dir.name}: {task.name}", prefix_runs=False)
         lines += [f"![{task.name}](results/{suite_dir.name}/{png.name})", ""]
-    if len(tasks) > 1 or pois:
-        lines += ["**Aggregate** (95% intervals: stratified bootstrap, seeds resampled within each task)", "",
-                  "| variant | IQM of min-max normalised final return across tasks | 95% CI |", "|---|---|---|"]
-        for v, xs in normalised.items():
-            lo, hi = plotting.stratified_bootstrap_ci([(x,) for x in xs], pooled_iqm)
-            lines.append(f"| {v} | {iqm(np.concatenate(xs)):.3f} | [{lo:.3f}, {hi:.3f}] |")
-        lines.append("")
-    if pois:
-        labels = list(dict.fromkeys(a for _, a, _, _, _ in pois))
-        grid = len(labels) > 1  # several adaptive variants: name each row's
-        lines += ["| task | " + ("adaptive variant | " if grid else "") + "best fixed n | P(adaptive > best fixed n) |",
-                  "|---|---|---|" + ("---|" if grid else "")]
-        lines += [f"| {task} | " + (f"{a} | " if grid else "") + f"{best} | {p:.2f} |" for task, a, best, p, _ in pois]
-        means = []
-        for a in labels:
-            pairs = [pair for _, b, _, _, pair in pois if b == a]
-            lo, hi = plotting.stratified_bootstrap_ci(pairs, mean_probability_of_improvement)
-            means.append((f"{a} " if grid else "") + f"{mean_probability_of_improvement(pairs):.2f} [{lo:.2f}, {hi:.2f}]")
-        lines.append(f"\nMean over tasks (95% CI): {', '.join(means)}\n")
+    if len(set(budgets.values())) > 1:  # tasks of different lengths: say so, and aggregate them alike too
+        spans = ", ".join(f"{t} {b:,}" for t, b in budgets.items())
+        lines += [f"Tasks ran to different budgets ({spans} env steps): the first aggregate takes each task's "
+                  "final return at its own budget.", ""]
+        lines += aggregate_section(finals_by_task, "Aggregate, each task at its own budget")
+        common = common_budget(curves_by_task)
+        if common is not None:
+            at = {t: finals_at(c, common) for t, c in curves_by_task.items()}
+            lines += aggregate_section(at, f"Aggregate at {common:,} env steps (every task's evaluation there)")
+    else:
+        lines += aggregate_section(finals_by_task, "Aggregate")
     return "\n".join(lines)
 
 

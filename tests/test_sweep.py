@@ -434,11 +434,36 @@ def test_make_results_aggregate_has_stratified_intervals(tmp_path):
     assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 0
     text = doc.read_text()
     assert "Mean over tasks (95% CI): 1.00 [1.00, 1.00]" in text, text
-    rows = [line for line in text.splitlines() if line.startswith("| adaptive | ") and line.count("|") == 4]
+    rows = [line for line in text.splitlines() if line.startswith("| adaptive | ") and line.count("|") == 5]
     (row,) = rows
-    point, interval = row.split("|")[2:4]
+    tasks, point, interval = row.split("|")[2:5]
+    assert int(tasks) == 2
     lo, hi = map(float, interval.strip(" []").split(","))
     assert lo <= float(point) <= hi and lo < hi
+
+
+def test_make_results_aggregates_tasks_of_different_budgets_at_a_common_step(tmp_path):
+    """hopper ran to 200 steps, walker to 300: the first aggregate takes each at its own budget
+    (adaptive ahead on both: P = 1), the second both at 200, where walker's adaptive was behind
+    (P = 0 there), so the mean is 0.5; and the budgets are named."""
+    _write_part(tmp_path / "results" / "sac" / "hopper", {"adaptive": [3.0, 4.0], "n=1": [0.0, 1.0]}, wall=1.0)
+    walker = tmp_path / "results" / "sac" / "walker"
+    walker.mkdir(parents=True)
+    with (walker / "metrics.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["chunk", "env_steps", "seed", "variant", "eval_return"])
+        for v, (at200, at300) in {"adaptive": (0.0, 9.0), "n=1": (5.0, 1.0)}.items():
+            for seed in (0, 1):
+                w.writerows([[0, 100, seed, v, 0.0], [1, 200, seed, v, at200 + seed * 0.1],
+                             [2, 300, seed, v, at300 + seed * 0.1]])
+    doc = tmp_path / "results.md"
+    assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    assert "different budgets (hopper 200, walker 300 env steps)" in text, text
+    own, common = text.split("**Aggregate at 200 env steps")
+    assert "Mean over tasks (95% CI): 1.00 [1.00, 1.00]" in own
+    assert "Mean over tasks (95% CI): 0.50 [0.50, 0.50]" in common
+    assert "| walker | n=1 | 0.00 |" in common and "| walker | n=1 | 1.00 |" in own
 
 
 def test_sweep_nonfinite_is_one_line_and_exit_3(tmp_path, capsys):
