@@ -247,6 +247,35 @@ def test_bench_minatar_matmul_precision_setting_reaches_the_traced_program(tmp_p
     assert [(r["value"], r["compiled_versions"]) for r in rows] == [("default", 1), ("highest", 1)]
 
 
+def _documented_cells():
+    """Every ``CELL=<name> ... bash benchmarks/gpu_cell.sh ARGS`` the docs tell a reader to run
+    (docs/*.md, benchmarks/RESULTS.md, README.md; whitespace and line breaks collapsed, so a
+    command split over lines is one), as (file, cell, extra sweep.py args)."""
+    import re
+    import shlex
+
+    pattern = re.compile(r"CELL=(\w+)\b[^`]{0,80}?bash benchmarks/gpu_cell\.sh"
+                         r"((?:\s+--[\w-]+(?:\s+[^\s`\-(][^\s`(]*)?)*)")
+    files = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "benchmarks" / "RESULTS.md", ROOT / "README.md"]
+    return [(f.name, m.group(1), shlex.split(m.group(2)))
+            for f in files for m in pattern.finditer(" ".join(f.read_text().split()))]
+
+
+def test_every_documented_gpu_cell_command_passes_sweep_check(tmp_path):
+    """The ``gpu_cell.sh`` commands of the docs, with their ``--set``/``--only`` overrides (e.g.
+    session 30's ``--set steps=256000``), name an experiment file that exists and pass
+    ``sweep.py --check`` as written, so a reader's copy of one does not fail on the device."""
+    cells = _documented_cells()
+    assert len(cells) >= 8 and any("steps=256000" in a for _, _, args in cells for a in args), cells
+    sweep = load_script("experiments", "sweep")
+    for i, (doc, cell, args) in enumerate(cells):
+        config = ROOT / "experiments" / "configs" / f"{cell}.yaml"
+        assert config.is_file(), f"{doc}: CELL={cell} has no experiments/configs/{cell}.yaml"
+        out = tmp_path / f"cell{i}"
+        assert sweep.main([str(config), "--out", str(out), *args, "--check"]) == 0, (doc, cell, args)
+        assert not out.exists()
+
+
 def _queue_calls(script: str = "benchmarks/bench_minatar.py"):
     """Every ``python SCRIPT`` command line of ``gpu_queue.sh`` as an argv, its loop variables
     expanded over the values its loop gives them and ``$OUT`` left as a placeholder."""
