@@ -302,6 +302,9 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true", help="tiny CPU run on Pendulum-v1")
     p.add_argument("--env", default=None)
     p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--num-envs", type=int, default=None,
+                   help="parallel envs (default brax's 128; 8 with --quick), e.g. 144 for the floor "
+                        "of a lockstep chunk (128 training + 16 evaluation envs in one step)")
     p.add_argument("--out", default="")
     p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,adaptive,ours_more,floor,seeds,updates,overlap")
     p.add_argument("--order", default="floor,ours,brax,ours_more,seeds,updates",
@@ -336,6 +339,8 @@ def main(argv=None):
                 f"choose from {', '.join(names)}")
     if a.update_reps is not None and a.update_reps < 1:
         p.error(f"--update-reps must be >= 1, got {a.update_reps}")
+    if a.num_envs is not None and a.num_envs < 1:
+        p.error(f"--num-envs must be >= 1, got {a.num_envs}")
     if a.quick:
         defaults = dict(env="Pendulum-v1", steps=4000, num_envs=8, batch_size=64, updates_per_iter=4,
                         buffer_size=8192, learning_starts=512, eval_episodes=4, num_evals=4,
