@@ -164,6 +164,9 @@ def build_parser(load: str | None = "all") -> argparse.ArgumentParser:
     compare.add_argument("--paired", metavar="VARIANT", default=None,
                          help="also print VARIANT minus every other variant, seed by seed (AUC and final "
                               "return: mean +- SE, seeds ahead), the runs' seeds pooled")
+    compare.add_argument("--until", metavar="STEPS", type=int, default=None,
+                         help="compare at a budget: only the evaluations at or before STEPS env steps "
+                              "(final = the last of them; AUC over them), for runs of different lengths")
     return parser
 
 
@@ -257,13 +260,23 @@ def main(argv=None) -> int:
             from anstep_jax import plotting
 
             _check_runs(args.runs)
+            if args.until is not None:
+                if args.until < 0:
+                    raise ConfigError(f"--until must be >= 0 env steps, got {args.until}")
+                for d in args.runs:
+                    for variant, seeds in plotting.read_curves(d).items():
+                        first = min(min(points) for points in seeds.values() if points)
+                        if first > args.until:
+                            raise ConfigError(f"--until {args.until}: {d} ({variant}) has no evaluation "
+                                              f"at or before it (its first is at {first} env steps)")
             paired = None
             if args.paired is not None:
                 try:
-                    paired = plotting.paired_differences(plotting.merge_curves(args.runs), args.paired)
+                    paired = plotting.paired_differences(
+                        plotting.curves_until(plotting.merge_curves(args.runs), args.until), args.paired)
                 except ValueError as err:
                     raise ConfigError(f"--paired: {err}") from None
-            print(plotting.format_table(plotting.final_table(args.runs)))
+            print(plotting.format_table(plotting.final_table(args.runs, until=args.until)))
             if paired is not None:
                 print()
                 print(plotting.format_paired(paired, args.paired) if paired

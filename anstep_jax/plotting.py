@@ -144,11 +144,22 @@ def area_under_curve(eval_returns) -> float:
     return float(np.mean(np.asarray(eval_returns, np.float64)))
 
 
-def final_table(run_dirs) -> list[dict]:
-    """One row per (run, variant): final eval return mean, 95% CI, IQM, area under the curve."""
+def curves_until(curves: dict[str, dict[int, dict[int, float]]], until: int | None):
+    """``curves`` (``read_curves`` / ``merge_curves``) with only the evaluations at or before
+    ``until`` env steps (all of them for None): runs of different lengths compared at one budget,
+    the last evaluation up to it taken as final and the area under the curve taken up to it."""
+    if until is None:
+        return curves
+    return {variant: {seed: {t: v for t, v in points.items() if t <= until} for seed, points in seeds.items()}
+            for variant, seeds in curves.items()}
+
+
+def final_table(run_dirs, until: int | None = None) -> list[dict]:
+    """One row per (run, variant): final eval return mean, 95% CI, IQM, area under the curve
+    (with ``until``: of the evaluations at or before that many env steps, :func:`curves_until`)."""
     rows = []
     for run_dir in run_dirs:
-        for variant, seeds in read_curves(run_dir).items():
+        for variant, seeds in curves_until(read_curves(run_dir), until).items():
             steps, mat = curve_arrays(seeds)
             if len(steps) == 0:
                 continue

@@ -193,6 +193,36 @@ def test_compare_paired_subtracts_seed_by_seed(two_runs, capsys):
     assert len(err) == 1 and err[0].startswith("anstep: error: --paired: no variant 'n=7'"), err
 
 
+def test_compare_until_takes_runs_of_different_lengths_at_one_budget(tmp_path, capsys):
+    """``--until 200``: a 300-step run's final return is its evaluation at 200 and its AUC the mean
+    over 100 and 200, as a 200-step run's are; the paired table cuts the same way; a budget before
+    a run's first evaluation is one line, before anything is printed."""
+    import csv
+
+    def write(run, evals):
+        run.mkdir()
+        with (run / "metrics.csv").open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["chunk", "env_steps", "seed", "variant", "eval_return"])
+            for seed in (0, 1):
+                for chunk, (t, v) in enumerate(evals.items()):
+                    w.writerow([chunk, t, seed, "adaptive" if run.name == "long" else "n=1", v + seed])
+
+    write(tmp_path / "long", {100: 1.0, 200: 3.0, 300: 50.0})
+    write(tmp_path / "short", {100: 2.0, 200: 2.0})
+    runs = [str(tmp_path / "long"), str(tmp_path / "short")]
+    assert cli.main(["compare", *runs]) == 0
+    assert "| long | adaptive | 2 | 300 | 50.5 |" in capsys.readouterr().out
+    assert cli.main(["compare", *runs, "--until", "200", "--paired", "adaptive"]) == 0
+    out = capsys.readouterr().out
+    assert "| long | adaptive | 2 | 200 | 3.5 |" in out and out.count("| 2.5 |") >= 1, out  # AUC (1.5 + 3.5) / 2
+    assert "| short | n=1 | 2 | 200 | 2.5 |" in out
+    assert "| n=1 | 2 | +0.00 +- 0.00 | 0/2 | +1.00 +- 0.00 | 2/2 |" in out, out
+    assert cli.main(["compare", *runs, "--until", "50"]) == 2
+    cap = capsys.readouterr()
+    assert cap.out == "" and cap.err.count("\n") == 1 and "--until 50" in cap.err and "long" in cap.err
+
+
 def test_bootstrap_band_brackets_the_mean():
     import numpy as np
 
