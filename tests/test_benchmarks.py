@@ -248,17 +248,23 @@ def test_bench_minatar_matmul_precision_setting_reaches_the_traced_program(tmp_p
 
 
 def _documented_cells():
-    """Every ``CELL=<name> ... bash benchmarks/gpu_cell.sh ARGS`` the docs tell a reader to run
+    """Every ``CELL=<name> ... bash benchmarks/gpu_cell.sh ARGS`` (and every cell of a
+    ``CELLS="a b" ... bash benchmarks/gpu_cells.sh ARGS``) the docs tell a reader to run
     (docs/*.md, benchmarks/RESULTS.md, README.md; whitespace and line breaks collapsed, so a
     command split over lines is one), as (file, cell, extra sweep.py args)."""
     import re
     import shlex
 
-    pattern = re.compile(r"CELL=(\w+)\b[^`]{0,80}?bash benchmarks/gpu_cell\.sh"
-                         r"((?:\s+--[\w-]+(?:\s+[^\s`\-(][^\s`(]*)?)*)")
+    args = r"((?:\s+--[\w-]+(?:\s+[^\s`\-(][^\s`(]*)?)*)"
+    one = re.compile(r"CELL=(\w+)\b[^`]{0,80}?bash benchmarks/gpu_cell\.sh" + args)
+    queue = re.compile(r'CELLS="([\w ]+)"[^`]{0,80}?bash benchmarks/gpu_cells\.sh' + args)  # one per cell
     files = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "benchmarks" / "RESULTS.md", ROOT / "README.md"]
-    return [(f.name, m.group(1), shlex.split(m.group(2)))
-            for f in files for m in pattern.finditer(" ".join(f.read_text().split()))]
+    found = []
+    for f in files:
+        text = " ".join(f.read_text().split())
+        found += [(f.name, m.group(1), shlex.split(m.group(2))) for m in one.finditer(text)]
+        found += [(f.name, cell, shlex.split(m.group(2))) for m in queue.finditer(text) for cell in m.group(1).split()]
+    return found
 
 
 def test_every_documented_gpu_cell_command_passes_sweep_check(tmp_path):
@@ -326,3 +332,40 @@ def test_the_queue_bench_minatar_parts_pass_the_benchmark_checks(tmp_path):
         assert sweep.main(argv + ["--check"]) == 0, " ".join(argv)
         assert not (tmp_path / f"sweep{i}").exists()
 
+
+
+def test_gpu_cells_runs_a_queue_of_cells_in_one_background_process(tmp_path):
+    """benchmarks/gpu_cells.sh on the CPU with two tiny cells: an unknown cell and a bad override
+    are refused before anything runs (``CELL_CHECK=1``: sweep.py --check on each cell); the queue
+    runs both cells one after the other in one background process, the call waits for it and
+    brings back each cell's files and exit code; a second call finds the queue done and returns at
+    once with the same files."""
+    import sys
+    import time
+
+    env = dict(os.environ, PATH=f"{os.path.dirname(sys.executable)}{os.pathsep}{os.environ['PATH']}",
+               OUT=str(tmp_path / "out"), CELL_RUNS=str(tmp_path / "runs"), CELL_TIMEOUT="400",
+               JAX_PLATFORMS="cpu")
+    tiny = ["--steps", "2000", "--seeds", "1", "--set", "eval_every=1000", "--set", "learning_starts=500",
+            "--set", "buffer_size=2000"]
+
+    def call(cells, *args, **extra):
+        return subprocess.run(["bash", "benchmarks/gpu_cells.sh", *args], cwd=ROOT, capture_output=True, text=True,
+                              env=dict(env, CELLS=cells, **extra), timeout=600)
+
+    (tmp_path / "out").mkdir()
+    bad = call("cartpole no_such_cell", *tiny)
+    assert bad.returncode == 2 and "no experiments/configs/no_such_cell.yaml" in bad.stdout
+    assert call("cartpole", "--set", "stepz=1", CELL_CHECK="1").returncode == 2
+    assert call("cartpole cartpole_retrace", *tiny, CELL_CHECK="1").returncode == 0
+    assert not (tmp_path / "runs" / "cartpole").exists()  # the check wrote nothing
+    first = call("cartpole cartpole_retrace", *tiny)
+    assert first.returncode == 0 and "queue done" in first.stdout, first.stdout + first.stderr
+    for cell in ("cartpole", "cartpole_retrace"):
+        got = tmp_path / "out" / cell
+        assert (got / "rc.txt").read_text().strip() == "0", (got / "sweep.log").read_text()
+        assert (got / "metrics.csv").read_text().count("\n") > 1 and (got / "summary.json").is_file()
+    assert "retrace" in (tmp_path / "out" / "cartpole_retrace" / "metrics.csv").read_text()
+    t = time.perf_counter()
+    again = call("cartpole cartpole_retrace", *tiny)
+    assert again.returncode == 0 and "finished earlier" in again.stdout and time.perf_counter() - t < 30
