@@ -257,7 +257,10 @@ def run_floor(a) -> list[dict]:
 UPDATE_VARIANTS = [("n=1", dict(target="nstep", n=1)),
                    ("adaptive n_max=32", dict(target="adaptive", n_max=32)),
                    ("adaptive n_max=128", dict(target="adaptive", n_max=128)),
-                   ("retrace T=32", dict(target="retrace", trace_length=32))]
+                   ("retrace T=32", dict(target="retrace", trace_length=32)),
+                   # SACConfig.flat_optimizer: the same updates with each network's Adam on one vector
+                   ("n=1 flat-optimizer", dict(target="nstep", n=1, flat_optimizer=True)),
+                   ("adaptive n_max=32 flat-optimizer", dict(target="adaptive", n_max=32, flat_optimizer=True))]
 
 
 def run_update_costs(a) -> list[dict]:

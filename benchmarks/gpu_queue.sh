@@ -61,6 +61,9 @@
 #                         benchmarks/xla_flags.sh): a 512-sample update of 256-wide MLPs is ~150 us
 #                         of ~185 small kernels, so launches, not arithmetic, may set its cost
 #   cb_sac_quick  ~250 s  the same two processes without the training run: update time and floor only
+#   flat_opt_sac_updates ~200 s one SAC update (n = 1, adaptive n_max 32) with per-matrix Adam and with
+#                         SACConfig.flat_optimizer (optax.flatten), in one process: fewer kernels per update?
+#   flat_opt_sac  ~300 s  the same A/B for the 8-seed halfcheetah training program, one timed 128k-step chunk each
 #   lockstep_floor ~120 s the simulator alone on halfcheetah at 128 and 144 envs (128 training + 16
 #                         lockstep evaluation envs in one step): what riding the evaluation costs a step
 # (Session 9 ran dqn_cartpole, base and dqn_breakout; overlap aborted in XLA's compiler with the
@@ -74,7 +77,7 @@ part() {  # part NAME ESTIMATE_S COMMAND...: run COMMAND with T (seconds it may 
   if [ "$(left)" -lt "$need" ]; then echo "== $name skipped: needs ~${need} s, $(left) s left"; return; fi
   echo "== $name ($(left) s left)"; T=$(( $(left) - 5 )) "$@"
 }
-ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac precision_sac_updates concurrent_sac seeds_sac trace_sac pooled_reset_sac cb_sac cb_sac_quick lockstep_floor"
+ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac precision_sac_updates concurrent_sac seeds_sac trace_sac pooled_reset_sac cb_sac cb_sac_quick lockstep_floor flat_opt_sac_updates flat_opt_sac"
 for p in ${PARTS:-$ALL}; do  # every name checked before anything runs
   case " $ALL " in *" $p "*) ;; *) echo "unknown part $p (parts: $ALL)"; exit 2 ;; esac
 done
@@ -104,6 +107,8 @@ for p in ${PARTS:-$ALL}; do
     trace_sac) part $p 320 bash -c 'timeout $T python experiments/sweep.py experiments/configs/sac_halfcheetah_retrace.yaml --steps 256000 --set eval_every=128000 --set checkpoint_every=0 --out /tmp/trace_sac > $OUT/trace_sac.log 2>&1; echo "  rc=$?"; mkdir -p $OUT/trace_sac; cp /tmp/trace_sac/{metrics.csv,summary.json,config.json} $OUT/trace_sac/ 2>/dev/null; grep -v "^\s*$" $OUT/trace_sac.log | tail -n 4 | cut -c1-300' ;;
     pooled_reset_sac) part $p 330 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field reset_every --values 0,16 --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/pooled_reset_sac > $OUT/pooled_reset_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/pooled_reset_sac.log' ;;
     cb_sac) part $p 420 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor,ours --update-variants n=1 --update-reps 640 --steps 256000 --num-evals 2 --out $OUT/cb_sac/$s > $OUT/cb_sac_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||chunk|compiled|Error" $OUT/cb_sac_$s.log | tail -n 9 | cut -c1-300; done' ;;
+    flat_opt_sac_updates) part $p 200 bash -c 'timeout $T python benchmarks/bench_sac.py --order updates --update-variants "n=1,n=1 flat-optimizer,adaptive n_max=32,adaptive n_max=32 flat-optimizer" --update-reps 640 --out $OUT/flat_opt_sac_updates > $OUT/flat_opt_sac_updates.log 2>&1; echo "  rc=$?"; grep -E "^\\| update|Error" $OUT/flat_opt_sac_updates.log | cut -c1-200' ;;
+    flat_opt_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field flat_optimizer --values false,true --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/flat_opt_sac > $OUT/flat_opt_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/flat_opt_sac.log' ;;
     lockstep_floor) part $p 120 bash -c 'for n in 128 144; do timeout $(( T / 2 )) python benchmarks/bench_sac.py --num-envs $n --order floor --out $OUT/lockstep_floor/$n > $OUT/lockstep_floor_$n.log 2>&1; echo "  $n envs rc=$?"; grep -E "^\\| simulator|Error" $OUT/lockstep_floor_$n.log | cut -c1-200; done' ;;
     cb_sac_quick) part $p 250 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor --update-variants "n=1,adaptive n_max=32" --update-reps 640 --out $OUT/cb_sac_quick/$s > $OUT/cb_sac_quick_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||Error" $OUT/cb_sac_quick_$s.log | tail -n 6 | cut -c1-300; done' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;

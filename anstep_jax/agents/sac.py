@@ -103,6 +103,10 @@ class SACConfig(RunConfig):
     hidden: int = _f(256, "units of each of the two hidden layers (actor and critics)")
     normalize_obs: bool = _f(True, "running mean/variance observation normalisation")
     max_grad_norm: float = _f(0.0, "global gradient-norm clip (0: off)")
+    flat_optimizer: bool = _f(False, "run the actor's and the critics' optimizers on their "
+                              "parameters flattened into one vector each (optax.flatten): the "
+                              "same Adam arithmetic in a few large kernels instead of one set per "
+                              "weight matrix (a lever on a launch-bound update; not timed on a GPU yet)")
     eval_every: int = _f(30_000, "environment steps between deterministic evaluations")
     eval_episodes: int = _f(16, "evaluation episodes (run in parallel)")
     eval_lockstep: bool = _f(False, "step the evaluation episodes inside the training env step "
@@ -471,7 +475,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
 
     def make_tx():
         clip = optax.clip_by_global_norm(config.max_grad_norm) if config.max_grad_norm > 0 else optax.identity()
-        return optax.chain(clip, optax.adam(config.lr))
+        tx = optax.chain(clip, optax.adam(config.lr))
+        return optax.flatten(tx) if config.flat_optimizer else tx
 
     actor_tx, critic_tx, alpha_tx = make_tx(), make_tx(), optax.adam(config.lr)
 
