@@ -9,6 +9,8 @@ old/new, median over ``--reps``.  Also prints the loop body's kernels by phase (
 
     python benchmarks/bench_sac_update_ab.py --old-rev c0a1626            # halfcheetah, brax config
     python benchmarks/bench_sac_update_ab.py --old-rev c0a1626 --env Pendulum-v1
+    python benchmarks/bench_sac_update_ab.py --field flat_optimizer       # this checkout, a boolean
+                                                                          # SACConfig field off ("old") and on ("new")
 """
 
 from __future__ import annotations
@@ -68,7 +70,10 @@ def filled_state(learner, seed=0):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--old-rev", required=True)
+    side = ap.add_mutually_exclusive_group(required=True)
+    side.add_argument("--old-rev", help="'old' is sac.py at this git revision, 'new' this checkout")
+    side.add_argument("--field", help="'old' and 'new' are this checkout with this boolean SACConfig "
+                                      "field off and on (e.g. flat_optimizer)")
     ap.add_argument("--env", default="halfcheetah")
     ap.add_argument("--buffer-size", type=int, default=131_072)
     ap.add_argument("--target", default="nstep")
@@ -79,11 +84,18 @@ def main(argv=None):
                     help="small --hidden/--batch make the CPU run overhead-bound, like the GPU")
     ap.add_argument("--hlo-only", action="store_true")
     args = ap.parse_args(argv)
-    old, old_src = load_old(args.old_rev)
     kw = dict(env=args.env, num_envs=128, batch_size=args.batch, updates_per_iter=64,
               buffer_size=args.buffer_size, target=args.target, n=args.n, learning_starts=8192,
               hidden=args.hidden, lr=6e-4)
-    learners = {"old": old.make_learner(old.SACConfig(**kw)), "new": new.make_learner(new.SACConfig(**kw))}
+    if args.field:
+        if not isinstance(getattr(new.SACConfig(), args.field, None), bool):
+            ap.error(f"--field {args.field}: not a boolean SACConfig field")
+        old, old_src = new, str(ROOT / "anstep_jax/agents/sac.py")
+        learners = {"old": new.make_learner(new.SACConfig(**kw, **{args.field: False})),
+                    "new": new.make_learner(new.SACConfig(**kw, **{args.field: True}))}
+    else:
+        old, old_src = load_old(args.old_rev)
+        learners = {"old": old.make_learner(old.SACConfig(**kw)), "new": new.make_learner(new.SACConfig(**kw))}
     U = kw["updates_per_iter"]
 
     def old_learn(state, key, variant, update=learners["old"].update):
@@ -93,13 +105,18 @@ def main(argv=None):
     def new_learn(state, key, variant, learn=learners["new"].learn):
         return learn(state, variant, key)
 
-    fns = {"old": old_learn, "new": new_learn}
+    def old_side_learn(state, key, variant, learn=learners["old"].learn):  # --field: this checkout
+        return learn(state, variant, key)
+
+    fns = {"old": old_side_learn if args.field else old_learn, "new": new_learn}
     srcs = {"old": old_src, "new": str(ROOT / "anstep_jax/agents/sac.py")}
-    state0 = filled_state(learners["new"])
+    # one start for both sides (with --field, each side's own optimizer-state layout of it: the
+    # parameters and the buffer are the same, since neither depends on the field's optimizer)
+    starts = {name: filled_state(learners[name if args.field else "new"]) for name in ("old", "new")}
     variant = learners["new"].trainer.variant
     tables, compiled = [], {}
     for name in ("old", "new"):
-        c = jax.jit(fns[name], donate_argnums=0).lower(state0, jax.random.PRNGKey(1), variant).compile()
+        c = jax.jit(fns[name], donate_argnums=0).lower(starts[name], jax.random.PRNGKey(1), variant).compile()
         compiled[name] = c
         tables.append(hlo_kernels.count_loop(c.as_text(), srcs[name], trip=U))
     print(f"## kernels of one update (CPU HLO), {args.env}, target {args.target} n={args.n}\n")
@@ -107,13 +124,13 @@ def main(argv=None):
     if args.hlo_only:
         return
     copy = lambda s: jax.tree.map(jnp.copy, s)  # noqa: E731
-    outs = {name: compiled[name](copy(state0), jax.random.PRNGKey(1), variant) for name in ("old", "new")}
+    outs = {name: compiled[name](copy(starts[name]), jax.random.PRNGKey(1), variant) for name in ("old", "new")}
     diffs = [float(jnp.max(jnp.abs(a - b))) for a, b in zip(
         jax.tree.leaves(outs["old"][0].params), jax.tree.leaves(outs["new"][0].params), strict=True)]
     print(f"\nmax |old - new| over the parameters after {U} updates: {max(diffs):.3g}")
     print("metrics old:", {k: round(float(v), 5) for k, v in outs["old"][1].items()})
     print("metrics new:", {k: round(float(v), 5) for k, v in outs["new"][1].items()})
-    states = {name: copy(state0) for name in ("old", "new")}
+    states = {name: copy(starts[name]) for name in ("old", "new")}
     times = {"old": [], "new": []}
     for r in range(args.reps + 1):
         for name in (("old", "new") if r % 2 == 0 else ("new", "old")):
