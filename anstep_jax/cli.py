@@ -264,9 +264,10 @@ def main(argv=None) -> int:
                 if args.until < 0:
                     raise ConfigError(f"--until must be >= 0 env steps, got {args.until}")
                 for d in args.runs:
-                    for variant, seeds in plotting.read_curves(d).items():
-                        first = min(min(points) for points in seeds.values() if points)
-                        if first > args.until:
+                    curves = plotting.read_curves(d)
+                    for variant, seeds in plotting.curves_until(curves, args.until).items():
+                        if len(plotting.curve_arrays(seeds)[0]) == 0:  # no evaluation all seeds share
+                            first = min(plotting.curve_arrays(curves[variant])[0], default="none")
                             raise ConfigError(f"--until {args.until}: {d} ({variant}) has no evaluation "
                                               f"at or before it (its first is at {first} env steps)")
             paired = None

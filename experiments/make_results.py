@@ -213,10 +213,12 @@ def suite_section(suite_dir: Path) -> str:
         lines += [f"![{task.name}](results/{suite_dir.name}/{png.name})", ""]
     if len(set(budgets.values())) > 1:  # tasks of different lengths: say so, and aggregate them alike too
         spans = ", ".join(f"{t} {b:,}" for t, b in budgets.items())
-        lines += [f"Tasks ran to different budgets ({spans} env steps): the first aggregate takes each task's "
-                  "final return at its own budget.", ""]
-        lines += aggregate_section(finals_by_task, "Aggregate, each task at its own budget")
         common = common_budget(curves_by_task)
+        lines += [f"Tasks ran to different budgets ({spans} env steps): the aggregate takes each task's final "
+                  "return at its own budget" + (f", and again at {common:,} env steps, the last evaluation every "
+                  "variant of every task has." if common is not None else "; they share no evaluation step "
+                  "but 0, so there is no aggregate at one budget."), ""]
+        lines += aggregate_section(finals_by_task, "Aggregate, each task at its own budget")
         if common is not None:
             at = {t: finals_at(c, common) for t, c in curves_by_task.items()}
             lines += aggregate_section(at, f"Aggregate at {common:,} env steps (every task's evaluation there)")

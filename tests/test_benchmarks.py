@@ -336,31 +336,34 @@ def test_the_queue_bench_minatar_parts_pass_the_benchmark_checks(tmp_path):
 
 def test_gpu_cells_runs_a_queue_of_cells_in_one_background_process(tmp_path):
     """benchmarks/gpu_cells.sh on the CPU with two tiny cells: an unknown cell and a bad override
-    are refused before anything runs (``CELL_CHECK=1``: sweep.py --check on each cell); the queue
-    runs both cells one after the other in one background process, the call waits for it and
-    brings back each cell's files and exit code; a second call finds the queue done and returns at
-    once with the same files."""
+    are refused before anything runs (``CELL_CHECK=1``: sweep.py --check on each cell); a call
+    that waits 1 s leaves the queue running in the background and says so; the next call waits on
+    that same process and brings back each cell's files and exit code; a third finds the queue done
+    and returns at once. A cell that fails (a non-finite loss, exit 3) is run once more by the call
+    after its queue ends, then left with its exit code."""
     import sys
     import time
 
     env = dict(os.environ, PATH=f"{os.path.dirname(sys.executable)}{os.pathsep}{os.environ['PATH']}",
-               OUT=str(tmp_path / "out"), CELL_RUNS=str(tmp_path / "runs"), CELL_TIMEOUT="400",
-               JAX_PLATFORMS="cpu")
+               OUT=str(tmp_path / "out"), CELL_RUNS=str(tmp_path / "runs"), JAX_PLATFORMS="cpu")
     tiny = ["--steps", "2000", "--seeds", "1", "--set", "eval_every=1000", "--set", "learning_starts=500",
             "--set", "buffer_size=2000"]
 
-    def call(cells, *args, **extra):
+    def call(cells, *args, timeout="400", **extra):
         return subprocess.run(["bash", "benchmarks/gpu_cells.sh", *args], cwd=ROOT, capture_output=True, text=True,
-                              env=dict(env, CELLS=cells, **extra), timeout=600)
+                              env=dict(env, CELLS=cells, CELL_TIMEOUT=timeout, **extra), timeout=600)
 
     (tmp_path / "out").mkdir()
     bad = call("cartpole no_such_cell", *tiny)
     assert bad.returncode == 2 and "no experiments/configs/no_such_cell.yaml" in bad.stdout
     assert call("cartpole", "--set", "stepz=1", CELL_CHECK="1").returncode == 2
     assert call("cartpole cartpole_retrace", *tiny, CELL_CHECK="1").returncode == 0
-    assert not (tmp_path / "runs" / "cartpole").exists()  # the check wrote nothing
-    first = call("cartpole cartpole_retrace", *tiny)
-    assert first.returncode == 0 and "queue done" in first.stdout, first.stdout + first.stderr
+    assert not (tmp_path / "runs").exists()  # the checks wrote nothing
+    started = call("cartpole cartpole_retrace", *tiny, timeout="1")
+    assert "starting the queue" in started.stdout and "queue still running" in started.stdout, started.stdout
+    assert (tmp_path / "out" / "cartpole_retrace" / "rc.txt").read_text().strip() == "running-or-waiting"
+    waited = call("cartpole cartpole_retrace", *tiny)
+    assert "waiting on the running queue" in waited.stdout and "queue done" in waited.stdout, waited.stdout
     for cell in ("cartpole", "cartpole_retrace"):
         got = tmp_path / "out" / cell
         assert (got / "rc.txt").read_text().strip() == "0", (got / "sweep.log").read_text()
@@ -369,3 +372,10 @@ def test_gpu_cells_runs_a_queue_of_cells_in_one_background_process(tmp_path):
     t = time.perf_counter()
     again = call("cartpole cartpole_retrace", *tiny)
     assert again.returncode == 0 and "finished earlier" in again.stdout and time.perf_counter() - t < 30
+    # a failing cell: exit 3 (non-finite), rerun once by the next call, then left as it is
+    blow_up = [*tiny, "--only", "n=1", "--set", "lr=1e30"]
+    first = call("cartpole", *blow_up)
+    assert "== cartpole: rc=3" in first.stdout, first.stdout
+    retry = call("cartpole", *blow_up)
+    assert "running the failed cells once more" in retry.stdout and "== cartpole: rc=3" in retry.stdout
+    assert "finished earlier" in call("cartpole", *blow_up).stdout
