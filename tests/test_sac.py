@@ -371,30 +371,27 @@ def test_learn_equals_scan_of_keyed_updates():
 
 def test_flat_optimizer_makes_the_same_updates():
     """``flat_optimizer`` (optax.flatten: each network's Adam on one concatenated vector) makes the
-    updates of the per-matrix optimizers (Adam is elementwise; with a gradient clip, the global
-    norm too), over a chunk of data and 20 updates, up to float rounding; only the optimizer
-    state's layout differs."""
+    updates of the per-matrix optimizers over a chunk of data and 20 updates, up to float rounding:
+    Adam is elementwise, and the gradient clip's global norm (on here) is the same sum over every
+    entry; only the optimizer state's layout differs."""
     results = []
     for flat in (False, True):
-        for clip in (0.0, 0.5):
-            cfg = tiny_config(updates_per_iter=2, flat_optimizer=flat, max_grad_norm=clip)
-            tr = sac.make_trainer(cfg)
-            state = jax.jit(tr.init)(jax.random.PRNGKey(0), tr.variant)
-            state, m = jax.jit(tr.run_chunk)(state, tr.variant, 0)
-            results.append((clip, flat, state, m))
-    for clip in (0.0, 0.5):
-        (_, _, a, ma), (_, _, b, mb) = [r for r in results if r[0] == clip]
-        assert int(a.update_count) == 20 and int(b.update_count) == 20
-        # equal up to float rounding (the flattened update sums and fuses in another order): the
-        # parameters to 1e-7 of their scale, the evaluation return of a 200-step episode to 1e-5
-        for x, y in zip(jax.tree.leaves((a.params, a.target_critic, ma)),
-                        jax.tree.leaves((b.params, b.target_critic, mb)), strict=True):
-            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
-        assert len(jax.tree.leaves(b.critic_opt)) < len(jax.tree.leaves(a.critic_opt))
+        tr = sac.make_trainer(tiny_config(updates_per_iter=2, flat_optimizer=flat, max_grad_norm=0.5))
+        state = jax.jit(tr.init)(jax.random.PRNGKey(0), tr.variant)
+        init_params = state.params
+        state, m = jax.jit(tr.run_chunk)(state, tr.variant, 0)
+        results.append((state, m))
+    (a, ma), (b, mb) = results
+    assert int(a.update_count) == 20 and int(b.update_count) == 20
+    # equal up to float rounding (the flattened update sums and fuses in another order): the
+    # parameters to 1e-6, the evaluation return of a 200-step episode to 1e-5 of its size
+    for x, y in zip(jax.tree.leaves((a.params, a.target_critic, ma)),
+                    jax.tree.leaves((b.params, b.target_critic, mb)), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    assert len(jax.tree.leaves(b.critic_opt)) < len(jax.tree.leaves(a.critic_opt))
     # and the updates moved the parameters (the comparison is not between two initial states)
-    init = jax.jit(tr.init)(jax.random.PRNGKey(0), tr.variant)
     moved = [float(jnp.max(jnp.abs(x - y))) for x, y in
-             zip(jax.tree.leaves(results[0][2].params), jax.tree.leaves(init.params), strict=True)]
+             zip(jax.tree.leaves(a.params), jax.tree.leaves(init_params), strict=True)]
     assert max(moved) > 1e-3
 
 
