@@ -102,13 +102,10 @@ def main(argv=None):
         s, m = jax.lax.scan(lambda s, k: update(s, variant, k), state, jax.random.split(key, U))
         return s, jax.tree.map(jnp.mean, m)
 
-    def new_learn(state, key, variant, learn=learners["new"].learn):
-        return learn(state, variant, key)
+    def learn_of(learner):  # this checkout's Learner.learn, as (state, key, variant)
+        return lambda state, key, variant: learner.learn(state, variant, key)
 
-    def old_side_learn(state, key, variant, learn=learners["old"].learn):  # --field: this checkout
-        return learn(state, variant, key)
-
-    fns = {"old": old_side_learn if args.field else old_learn, "new": new_learn}
+    fns = {"old": learn_of(learners["old"]) if args.field else old_learn, "new": learn_of(learners["new"])}
     srcs = {"old": old_src, "new": str(ROOT / "anstep_jax/agents/sac.py")}
     # one start for both sides (with --field, each side's own optimizer-state layout of it: the
     # parameters and the buffer are the same, since neither depends on the field's optimizer)

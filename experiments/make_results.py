@@ -119,12 +119,10 @@ def common_budget(curves_by_task: dict) -> int | None:
 
 
 def finals_at(curves: dict, step: int) -> dict:
-    """Each variant's per-seed return at the evaluation at ``step`` env steps."""
-    out = {}
-    for variant, seeds in curves.items():
-        steps, mat = plotting.curve_arrays(seeds)
-        out[variant] = mat[:, list(steps).index(step)]
-    return out
+    """Each variant's per-seed return at its last evaluation up to ``step`` env steps (at ``step``
+    itself for a ``common_budget``): the cut ``anstep compare --until`` makes."""
+    return {variant: plotting.curve_arrays(seeds)[1][:, -1]
+            for variant, seeds in plotting.curves_until(curves, step).items()}
 
 
 def aggregate_section(finals_by_task: dict, heading: str) -> list[str]:
