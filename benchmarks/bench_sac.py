@@ -34,8 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for _p in (ROOT, ROOT / "benchmarks"):  # the package, and profile_program for --profile-updates
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
 
 from anstep_jax import envs as envs_lib  # noqa: E402
 from anstep_jax.agents import sac  # noqa: E402
@@ -263,6 +264,47 @@ UPDATE_VARIANTS = [("n=1", dict(target="nstep", n=1)),
                    ("adaptive n_max=32 flat-optimizer", dict(target="adaptive", n_max=32, flat_optimizer=True))]
 
 
+def slug(name: str) -> str:
+    """A folder name for a variant label (``"adaptive n_max=32"`` -> ``adaptive_n_max_32``)."""
+    return "".join(c if c.isalnum() else "_" for c in name).strip("_")
+
+
+def profile_updates(out: Path, many, state, variant, updates: int, untraced_s: float) -> None:
+    """A profiler trace of one more call of the timed scan of ``updates`` SAC updates, summarised
+    as ``profile_program.py`` does (per device line: kernels per update, busy fraction of the
+    traced span, the largest kernels): is the ~130 us update launch-bound (the device idles
+    between small kernels) or busy? ``untraced_s``: one untraced call's wall time. Writes
+    ``profile.json`` and ``profile.md`` under ``out``."""
+    import glob
+    import shutil
+
+    import profile_program
+
+    trace_dir = out / "trace"
+    shutil.rmtree(trace_dir, ignore_errors=True)
+    out.mkdir(parents=True, exist_ok=True)
+    with jax.profiler.trace(str(trace_dir)):
+        t = time.perf_counter()
+        jax.block_until_ready(many(state, jax.random.PRNGKey(3), variant))
+        traced_s = time.perf_counter() - t
+    paths = glob.glob(str(trace_dir / "**" / "*.xplane.pb"), recursive=True)
+    if not paths:
+        print(f"profile {out.name}: the profiler wrote no trace", flush=True)
+        return
+    lines = profile_program.summarise_trace(paths[0], updates)
+    dev = jax.devices()[0]
+    meta = dict(device=f"{dev.platform}:{dev.device_kind}", jax=jax.__version__,
+                date=time.strftime("%Y-%m-%d"), config=f"bench_sac updates: {out.name}", rows=1,
+                iterations=updates, chunk_s=traced_s, untraced_chunk_s=untraced_s,
+                command="bench_sac.py " + " ".join(sys.argv[1:]))
+    (out / "profile.json").write_text(json.dumps(dict(meta=meta, lines=lines), indent=1))
+    md = profile_program.markdown(meta, lines).replace(
+        "training iterations in the traced chunk (plus its evaluation)", "updates in the traced scan")
+    (out / "profile.md").write_text(md)
+    print(md, flush=True)
+    shutil.rmtree(trace_dir, ignore_errors=True)
+
+
 def run_update_costs(a) -> list[dict]:
     """Seconds per gradient update for each target on a full synthetic buffer."""
     rows = []
@@ -293,6 +335,8 @@ def run_update_costs(a) -> list[dict]:
 
         (_, _), c = timed(many, state, jax.random.PRNGKey(1), tr.variant)
         (_, loss), dt = timed(many, state, jax.random.PRNGKey(2), tr.variant)
+        if a.profile_updates:
+            profile_updates(Path(a.profile_updates) / slug(name), many, state, tr.variant, K, dt)
         rows.append(dict(name=f"update: {name}", wall_s=dt / K, env_steps=0, steps_per_s=math.nan,
                          first_eval_s=c, final_return=math.nan,
                          target_net_evals_per_sample=learner.target_evals,
@@ -333,6 +377,9 @@ def main(argv=None):
                    help="comma list of the 'updates' part's targets (default all: %(default)s)")
     p.add_argument("--update-reps", type=int, default=None,
                    help="updates in the timed scan of the 'updates' part (200; 20 with --quick)")
+    p.add_argument("--profile-updates", default="", metavar="DIR",
+                   help="also trace one more scan of each 'updates' variant with the profiler and "
+                        "write its summary (kernels per update, busy fraction) to DIR/<variant>/")
     a = p.parse_args(argv)
     names = [v[0] for v in UPDATE_VARIANTS]
     a.update_variants = [x for x in a.update_variants.split(",") if x]

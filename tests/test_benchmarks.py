@@ -126,6 +126,21 @@ def test_bench_sac_update_ab_counts_kernels_and_agrees(capsys):
     assert "max |old - new| over the parameters after 64 updates: 0\n" in out
 
 
+def test_bench_sac_profiles_the_update_scan(tmp_path):
+    # One traced scan of the quick update: a summary with every traced line's events counted per
+    # update (the scan's 3 updates), and no raw trace left behind.
+    out = tmp_path / "prof"
+    load("bench_sac").main(["--quick", "--order", "updates", "--update-variants", "n=1",
+                            "--update-reps", "3", "--profile-updates", str(out)])
+    summary = json.loads((out / "n_1" / "profile.json").read_text())
+    assert summary["meta"]["iterations"] == 3 and summary["meta"]["chunk_s"] > 0
+    lines = summary["lines"]
+    assert lines and all(ln["events"] > 0 for ln in lines)
+    assert all(ln["events_per_iteration"] == round(ln["events"] / 3, 1) for ln in lines)
+    assert "updates in the traced scan" in (out / "n_1" / "profile.md").read_text()
+    assert not (out / "n_1" / "trace").exists()
+
+
 def test_gpu_scripts_parse_and_the_queue_checks_before_running(tmp_path):
     for script in sorted((ROOT / "benchmarks").glob("*.sh")):
         assert subprocess.run(["bash", "-n", str(script)]).returncode == 0, script.name
