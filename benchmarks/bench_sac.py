@@ -306,7 +306,11 @@ def profile_updates(out: Path, many, state, variant, updates: int, untraced_s: f
 
 
 def run_update_costs(a) -> list[dict]:
-    """Seconds per gradient update for each target on a full synthetic buffer."""
+    """Seconds per gradient update for each target on a full synthetic buffer: ``update:`` rows
+    time a scan of the keyed ``Learner.update`` (``--update-reps`` of them; the rows of earlier
+    sessions), ``learn:`` rows a scan of ``Learner.learn`` (``updates_per_iter`` updates a call,
+    their random numbers drawn up front, as a training iteration runs them; ``--profile-updates``
+    traces this one)."""
     rows = []
     variants = [v for v in UPDATE_VARIANTS if v[0] in a.update_variants]
     K = a.update_reps
@@ -331,16 +335,29 @@ def run_update_costs(a) -> list[dict]:
 
             return jax.lax.scan(body, state, jax.random.split(key, K))
 
-        many = jax.jit(many_updates)
+        # What a training iteration runs: Learner.learn, updates_per_iter updates with their random
+        # numbers drawn before the update loop (the keyed update above draws them inside it).
+        learns = max(K // cfg.updates_per_iter, 1)
 
-        (_, _), c = timed(many, state, jax.random.PRNGKey(1), tr.variant)
-        (_, loss), dt = timed(many, state, jax.random.PRNGKey(2), tr.variant)
-        if a.profile_updates:
-            profile_updates(Path(a.profile_updates) / slug(name), many, state, tr.variant, K, dt)
-        rows.append(dict(name=f"update: {name}", wall_s=dt / K, env_steps=0, steps_per_s=math.nan,
-                         first_eval_s=c, final_return=math.nan,
-                         target_net_evals_per_sample=learner.target_evals,
-                         us_per_update=1e6 * dt / K))
+        def many_learns(state, key, variant, learn=learner.learn, learns=learns):
+            def body(s, learn_key):
+                s, m = learn(s, variant, learn_key)
+                return s, m["loss"]
+
+            return jax.lax.scan(body, state, jax.random.split(key, learns))
+
+        for kind, fn, count in (("update", many_updates, K),
+                                ("learn", many_learns, learns * cfg.updates_per_iter)):
+            many = jax.jit(fn)
+            (_, _), c = timed(many, state, jax.random.PRNGKey(1), tr.variant)
+            (_, loss), dt = timed(many, state, jax.random.PRNGKey(2), tr.variant)
+            if a.profile_updates and kind == "learn":
+                profile_updates(Path(a.profile_updates) / slug(name), many, state, tr.variant,
+                                count, dt)
+            rows.append(dict(name=f"{kind}: {name}", wall_s=dt / count, env_steps=0,
+                             steps_per_s=math.nan, first_eval_s=c, final_return=math.nan,
+                             target_net_evals_per_sample=learner.target_evals,
+                             us_per_update=1e6 * dt / count))
     return rows
 
 
@@ -490,7 +507,8 @@ def main(argv=None):
 
     ref = next((r["steps_per_s"] for r in rows if r["name"].startswith("brax SAC")), math.nan)
     floor = next((r["steps_per_s"] for r in rows if r["name"].startswith("simulator: our")), math.nan)
-    upd1 = next((r["wall_s"] for r in rows if r["name"] == "update: n=1"), math.nan)
+    upd1 = {kind: next((r["wall_s"] for r in rows if r["name"] == f"{kind}: n=1"), math.nan)
+            for kind in ("update", "learn")}
     print(f"\n### SAC benchmark: {a.env}, {a.num_envs} envs, batch {a.batch_size}, "
           f"{a.updates_per_iter} updates/iter, {a.steps} steps; {jax.devices()[0].device_kind}\n")
     print("| run | wall s | first chunk / compile s | env steps/s | vs brax SAC | vs simulator | final eval | us/update | vs n=1 | target fwd/sample |")
@@ -500,7 +518,7 @@ def main(argv=None):
         us = r.get("us_per_update", math.nan)
         print(f"| {r['name']} | {r['wall_s']:.4g} | {r['first_eval_s']:.3g} | {sps:.4g} | "
               f"{sps / ref:.2f} | {sps / floor:.3f} | {r['final_return']:.1f} | {us:.4g} | "
-              f"{(r['wall_s'] / upd1) if us == us else math.nan:.2f} | {r.get('target_net_evals_per_sample', '')} |")
+              f"{(r['wall_s'] / upd1[r['name'].split(':')[0]]) if us == us else math.nan:.2f} | {r.get('target_net_evals_per_sample', '')} |")
     if a.out:
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)

@@ -126,17 +126,20 @@ def test_bench_sac_update_ab_counts_kernels_and_agrees(capsys):
     assert "max |old - new| over the parameters after 64 updates: 0\n" in out
 
 
-def test_bench_sac_profiles_the_update_scan(tmp_path):
-    # One traced scan of the quick update: a summary with every traced line's events counted per
-    # update (the scan's 3 updates), and no raw trace left behind.
+def test_bench_sac_times_and_profiles_the_update_scans(tmp_path, capsys):
+    # --quick: 4 updates per iteration, so 8 updates are 2 calls of Learner.learn. Both kinds of
+    # row are timed; the learn scan is traced: its summary counts every line's events per update
+    # and leaves no raw trace behind.
     out = tmp_path / "prof"
     load("bench_sac").main(["--quick", "--order", "updates", "--update-variants", "n=1",
-                            "--update-reps", "3", "--profile-updates", str(out)])
+                            "--update-reps", "8", "--profile-updates", str(out)])
+    table = capsys.readouterr().out
+    assert "| update: n=1 |" in table and "| learn: n=1 |" in table
     summary = json.loads((out / "n_1" / "profile.json").read_text())
-    assert summary["meta"]["iterations"] == 3 and summary["meta"]["chunk_s"] > 0
+    assert summary["meta"]["iterations"] == 8 and summary["meta"]["chunk_s"] > 0
     lines = summary["lines"]
     assert lines and all(ln["events"] > 0 for ln in lines)
-    assert all(ln["events_per_iteration"] == round(ln["events"] / 3, 1) for ln in lines)
+    assert all(ln["events_per_iteration"] == round(ln["events"] / 8, 1) for ln in lines)
     assert "updates in the traced scan" in (out / "n_1" / "profile.md").read_text()
     assert not (out / "n_1" / "trace").exists()
 
