@@ -275,23 +275,18 @@ def profile_updates(out: Path, many, state, variant, updates: int, untraced_s: f
     traced span, the largest kernels): is the ~130 us update launch-bound (the device idles
     between small kernels) or busy? ``untraced_s``: one untraced call's wall time. Writes
     ``profile.json`` and ``profile.md`` under ``out``."""
-    import glob
     import shutil
 
     import profile_program
 
-    trace_dir = out / "trace"
-    shutil.rmtree(trace_dir, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
-    with jax.profiler.trace(str(trace_dir)):
-        t = time.perf_counter()
-        jax.block_until_ready(many(state, jax.random.PRNGKey(3), variant))
-        traced_s = time.perf_counter() - t
-    paths = glob.glob(str(trace_dir / "**" / "*.xplane.pb"), recursive=True)
-    if not paths:
+    trace_dir = out / "trace"
+    traced_s, path = profile_program.trace_once(
+        trace_dir, lambda: many(state, jax.random.PRNGKey(3), variant))
+    if path is None:
         print(f"profile {out.name}: the profiler wrote no trace", flush=True)
         return
-    lines = profile_program.summarise_trace(paths[0], updates)
+    lines = profile_program.summarise_trace(path, updates)
     dev = jax.devices()[0]
     meta = dict(device=f"{dev.platform}:{dev.device_kind}", jax=jax.__version__,
                 date=time.strftime("%Y-%m-%d"), config=f"bench_sac updates: {out.name}", rows=1,
@@ -395,8 +390,9 @@ def main(argv=None):
     p.add_argument("--update-reps", type=int, default=None,
                    help="updates in the timed scan of the 'updates' part (200; 20 with --quick)")
     p.add_argument("--profile-updates", default="", metavar="DIR",
-                   help="also trace one more scan of each 'updates' variant with the profiler and "
-                        "write its summary (kernels per update, busy fraction) to DIR/<variant>/")
+                   help="also trace one more call of each 'updates' variant's learn scan with the "
+                        "profiler and write its summary (kernels per update, busy fraction) to "
+                        "DIR/<variant>/")
     a = p.parse_args(argv)
     names = [v[0] for v in UPDATE_VARIANTS]
     a.update_variants = [x for x in a.update_variants.split(",") if x]

@@ -83,6 +83,18 @@ def summarise_trace(path: str, iterations: int, top: int = 25) -> list[dict]:
     return lines
 
 
+def trace_once(trace_dir: Path, run) -> tuple[float, str | None]:
+    """Trace one call of ``run()`` (waited on) into a fresh ``trace_dir``: its wall time and the
+    profiler's ``.xplane.pb`` file (None if the profiler wrote none)."""
+    shutil.rmtree(trace_dir, ignore_errors=True)
+    with jax.profiler.trace(str(trace_dir)):
+        t = time.perf_counter()
+        jax.block_until_ready(run())
+        traced_s = time.perf_counter() - t
+    paths = glob.glob(str(trace_dir / "**" / "*.xplane.pb"), recursive=True)
+    return traced_s, (paths[0] if paths else None)
+
+
 def markdown(meta: dict, lines: list[dict], top: int = 12) -> str:
     out = [f"{meta['device']}, jax {meta['jax']}, {meta['date']}, {meta['config']}, {meta['rows']} rows, "
            f"{meta['iterations']} training iterations in the traced chunk (plus its evaluation), "
@@ -139,17 +151,11 @@ def main(argv=None) -> int:
     jax.block_until_ready(m)
     untraced_s = time.perf_counter() - t
     trace_dir = out / "trace"
-    shutil.rmtree(trace_dir, ignore_errors=True)
-    with jax.profiler.trace(str(trace_dir)):
-        t = time.perf_counter()
-        state, m = compiled(state, batch, 2)
-        jax.block_until_ready(m)
-        traced_s = time.perf_counter() - t
-    paths = glob.glob(str(trace_dir / "**" / "*.xplane.pb"), recursive=True)
-    if not paths:
+    traced_s, path = trace_once(trace_dir, lambda: compiled(state, batch, 2))
+    if path is None:
         print("profile_program: error: the profiler wrote no trace", file=sys.stderr)
         return 1
-    lines = summarise_trace(paths[0], iterations)
+    lines = summarise_trace(path, iterations)
     dev = jax.devices()[0]
     meta = dict(device=f"{dev.platform}:{dev.device_kind}", jax=jax.__version__, date=time.strftime("%Y-%m-%d"),
                 config=Path(a.config).name, rows=rows, env_steps_per_row=spc, iterations=iterations,
