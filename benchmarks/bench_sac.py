@@ -293,8 +293,7 @@ def profile_updates(out: Path, many, state, variant, updates: int, untraced_s: f
                 iterations=updates, chunk_s=traced_s, untraced_chunk_s=untraced_s,
                 command="bench_sac.py " + " ".join(sys.argv[1:]))
     (out / "profile.json").write_text(json.dumps(dict(meta=meta, lines=lines), indent=1))
-    md = profile_program.markdown(meta, lines).replace(
-        "training iterations in the traced chunk (plus its evaluation)", "updates in the traced scan")
+    md = profile_program.markdown(meta, lines, traced="updates in the traced scan")
     (out / "profile.md").write_text(md)
     print(md, flush=True)
     shutil.rmtree(trace_dir, ignore_errors=True)

@@ -95,9 +95,11 @@ def trace_once(trace_dir: Path, run) -> tuple[float, str | None]:
     return traced_s, (paths[0] if paths else None)
 
 
-def markdown(meta: dict, lines: list[dict], top: int = 12) -> str:
+def markdown(meta: dict, lines: list[dict], top: int = 12,
+             traced: str = "training iterations in the traced chunk (plus its evaluation)") -> str:
+    """``traced``: what ``meta['iterations']`` counts, as the header line says it."""
     out = [f"{meta['device']}, jax {meta['jax']}, {meta['date']}, {meta['config']}, {meta['rows']} rows, "
-           f"{meta['iterations']} training iterations in the traced chunk (plus its evaluation), "
+           f"{meta['iterations']} {traced}, "
            f"chunk wall {meta['chunk_s']:.3f} s (traced), {meta['untraced_chunk_s']:.3f} s (untraced)", "",
            "| plane | line | events | per iteration | distinct | sum ms | busy ms | span ms | busy/span |",
            "|---|---|---|---|---|---|---|---|---|"]
