@@ -397,3 +397,10 @@ def test_gpu_cells_runs_a_queue_of_cells_in_one_background_process(tmp_path):
     retry = call("cartpole", *blow_up)
     assert "running the failed cells once more" in retry.stdout and "== cartpole: rc=3" in retry.stdout
     assert "finished earlier" in call("cartpole", *blow_up).stdout
+    # gpu_cell.sh is the queue of one cell: the same checks, the same queue
+    one = subprocess.run(["bash", "benchmarks/gpu_cell.sh", *blow_up], cwd=ROOT, capture_output=True, text=True,
+                         env=dict(env, CELL="cartpole", CELL_TIMEOUT="60"), timeout=120)
+    assert one.returncode == 0 and "finished earlier" in one.stdout and "== cartpole: rc=3" in one.stdout, one.stdout
+    unknown = subprocess.run(["bash", "benchmarks/gpu_cell.sh"], cwd=ROOT, capture_output=True, text=True,
+                             env=dict(env, CELL="no_such_cell"), timeout=60)
+    assert unknown.returncode == 2 and "no experiments/configs/no_such_cell.yaml" in unknown.stdout
