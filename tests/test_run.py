@@ -218,8 +218,14 @@ def test_sigkill_and_resume_is_bit_exact(tmp_path):
             )
             assert time.time() < deadline, "no checkpoint appeared"
             time.sleep(0.02)
-        first = _checkpoint_steps(victim)[0]
-        delay = rng.uniform(0.0, 2.0)  # an arbitrary moment: mid-chunk, mid-save, mid-csv-append
+        first, t_first = _checkpoint_steps(victim)[0], time.time()
+        while _checkpoint_steps(victim)[-1] == first:  # one chunk's time on this machine
+            assert proc.poll() is None and time.time() < deadline, "no second checkpoint appeared"
+            time.sleep(0.01)
+        chunk_s = time.time() - t_first
+        # An arbitrary moment (mid-chunk, mid-save, mid-csv-append) within the next 4 chunks of the
+        # 14 left, so that a fast machine cannot finish the run first (a fixed 0-2 s could).
+        delay = rng.uniform(0.0, 4.0 * chunk_s)
         time.sleep(delay)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=60)

@@ -9,9 +9,8 @@
 # Regenerate: python experiments/sweep.py experiments/configs/sac_swimmer_cpu.yaml --out runs/sac/swimmer_cpu
 #   then: python experiments/collect.py runs/sac/swimmer_cpu sac_swimmer_cpu swimmer
 # As committed, two programs on the same seeds' keys: --only adaptive,n=1,n=4,n=16 collected into the
-# task (9,565 s), and --only n=2,n=8 collected as part n2_n8 (4,546 s); session 32 added
-# adaptive d=1e4 (d a quarter of the run's 40k updates, so n shrinks with age within the run),
-# run alone with --only "adaptive d=1e4" and collected as part adaptive_d1e4.
+# task (9,565 s), and --only n=2,n=8 collected as part n2_n8 (4,546 s). A third program, adaptive
+# with d = 1e4 updates, is sac_swimmer_cpu_decay.yaml (part adaptive_d1e4).
 agent: sac
 config:
   env: swimmer
@@ -33,4 +32,3 @@ variants:
   - {label: n=4, target: nstep, n: 4}
   - {label: n=8, target: nstep, n: 8}
   - {label: n=16, target: nstep, n: 16}
-  - {label: adaptive d=1e4, target: adaptive, n_max: 32, decay: 10000, decay_unit: updates}
