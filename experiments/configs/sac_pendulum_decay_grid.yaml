@@ -3,7 +3,7 @@
 # (n and d are data). The SAC counterpart of acrobot_decay_grid.yaml: does any d beat the best fixed
 # n here? d is in updates (the paper's unit); the run makes 20k updates and keeps every transition,
 # so d = 250 gives n = 1 to nearly all of the buffer and d = 16,000 keeps n long for most of it.
-# The sizes are sac_pendulum.yaml's (a CPU run, about 10 minutes on 2 cores).
+# The sizes are sac_pendulum.yaml's (a CPU run: 173 s on 2 cores, session 32).
 # Regenerate: python experiments/sweep.py experiments/configs/sac_pendulum_decay_grid.yaml --out runs/sac/pendulum_decay_grid
 #   then: python experiments/collect.py runs/sac/pendulum_decay_grid sac_pendulum_decay_grid Pendulum-v1
 agent: sac
