@@ -67,8 +67,10 @@
 #                         training's Learner.learn scan, which is traced once (--profile-updates): kernels per update,
 #                         the device's busy fraction, the largest kernels (is the update launch-bound?)
 #   flat_opt_sac  ~300 s  the same A/B for the 8-seed halfcheetah training program, one timed 128k-step chunk each
-#   lockstep_floor ~120 s the simulator alone on halfcheetah at 128 and 144 envs (128 training + 16
-#                         lockstep evaluation envs in one step): what riding the evaluation costs a step
+#   lockstep_floor ~300 s the simulator alone on halfcheetah at 128 and 144 envs (128 training + 16
+#                         lockstep evaluation envs in one step): what riding the evaluation costs a step.
+#                         Each env count compiles two rolls (our adapter, the raw brax step); 70 s each
+#                         was too little on an H200 (session 33: both killed before a row)
 # (Session 9 ran dqn_cartpole, base and dqn_breakout; overlap aborted in XLA's compiler with the
 # stream annotation, which is now opt-in: --update-stream.)
 # PARTS="overlap base" picks and orders them.
@@ -112,7 +114,7 @@ for p in ${PARTS:-$ALL}; do
     cb_sac) part $p 500 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor,ours --update-variants n=1 --update-reps 640 --steps 256000 --num-evals 2 --out $OUT/cb_sac/$s > $OUT/cb_sac_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||chunk|compiled|Error" $OUT/cb_sac_$s.log | tail -n 9 | cut -c1-300; done' ;;
     flat_opt_sac_updates) part $p 270 bash -c 'timeout $T python benchmarks/bench_sac.py --order updates --update-variants "n=1,n=1 flat-optimizer,adaptive n_max=32,adaptive n_max=32 flat-optimizer" --update-reps 640 --profile-updates $OUT/flat_opt_sac_updates/profile --out $OUT/flat_opt_sac_updates > $OUT/flat_opt_sac_updates.log 2>&1; echo "  rc=$?"; grep -E "^\\| (update|learn)|^\\| /device|Error" $OUT/flat_opt_sac_updates.log | cut -c1-200' ;;
     flat_opt_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field flat_optimizer --values false,true --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/flat_opt_sac > $OUT/flat_opt_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/flat_opt_sac.log' ;;
-    lockstep_floor) part $p 120 bash -c 'for n in 128 144; do timeout $(( T / 2 )) python benchmarks/bench_sac.py --num-envs $n --order floor --out $OUT/lockstep_floor/$n > $OUT/lockstep_floor_$n.log 2>&1; echo "  $n envs rc=$?"; grep -E "^\\| simulator|Error" $OUT/lockstep_floor_$n.log | cut -c1-200; done' ;;
+    lockstep_floor) part $p 300 bash -c 'for n in 128 144; do timeout $(( T / 2 )) python benchmarks/bench_sac.py --num-envs $n --order floor --out $OUT/lockstep_floor/$n > $OUT/lockstep_floor_$n.log 2>&1; echo "  $n envs rc=$?"; grep -E "^\\| simulator|Error" $OUT/lockstep_floor_$n.log | cut -c1-200; done' ;;
     cb_sac_quick) part $p 290 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor --update-variants "n=1,adaptive n_max=32" --update-reps 640 --out $OUT/cb_sac_quick/$s > $OUT/cb_sac_quick_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||Error" $OUT/cb_sac_quick_$s.log | tail -n 8 | cut -c1-300; done' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
   esac
