@@ -5,7 +5,9 @@
 #     --set steps=256000 --set checkpoint_every=0
 # The first call starts the queue; it and every later call (the same command, on the warm machine)
 # wait up to CELL_TIMEOUT seconds, then bring back what each cell has so far (metrics.csv,
-# summary.json, config.json, its log and exit code, under $OUT/<cell>/). The GPU never idles between
+# summary.json, config.json, its log and exit code, as <cell>/ in $OUT/results.tgz, listed in
+# $OUT/MANIFEST.txt: `tar xzf results.tgz -C DIR`; a queue of one cell's five files come back as they
+# are, under $OUT/<cell>/, as the device returns 8 files at most). The GPU never idles between
 # two cells while a call is being turned around, and no call has to name the next cell. Cells run in
 # the order given with the same extra sweep.py arguments (runs under /tmp/runs/queue.*/<cell>); a cell with a run there is
 # resumed (--resume), one that finished (rc 0) in this queue is skipped. If the queue's process is
@@ -69,4 +71,7 @@ for c in $CELLS; do
 done
 [ -f "$Q/done" ] && echo "gpu_cells: queue done" || echo "gpu_cells: queue still running"
 nvidia-smi --query-gpu=memory.used --format=csv,noheader >> "$OUT/device.txt" 2>/dev/null
+# Five files a cell: past one cell they would not all come back (8 files at most), so they are
+# folded into $OUT/results.tgz with a MANIFEST.txt (benchmarks/fit_out.sh).
+. "$(dirname "$0")/fit_out.sh"; fit_out "$OUT"
 exit 0

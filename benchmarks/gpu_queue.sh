@@ -2,7 +2,9 @@
 # The GPU queue's deciding measurements in one call, most deciding first; each part runs only if
 # the time left of BUDGET_S (seconds from this script's start, default 560: one call) covers its
 # estimate, and is cut at what is left. Results land under $OUT as each part ends, so a call cut
-# by the device's limit still brings back the parts before it.
+# by the device's limit still brings back the parts before it; when they would not all come back
+# (more than 8 files, or deeper than $OUT/a/b/file) they are folded into $OUT/results.tgz, listed
+# in $OUT/MANIFEST.txt (benchmarks/fit_out.sh).
 #   BUDGET_S=560 bash benchmarks/gpu_queue.sh     # after the prefix of ../shared/gpu/prefix.txt
 # Parts (estimates on an H100, compile included):
 #   overlap       ~280 s  issue 5: SAC --overlap-updates (default stream) and the same run
@@ -81,7 +83,9 @@ part() {  # part NAME ESTIMATE_S COMMAND...: run COMMAND with T (seconds it may 
   local name=$1 need=$2; shift 2
   if [ "$(left)" -lt "$need" ]; then echo "== $name skipped: needs ~${need} s, $(left) s left"; return; fi
   echo "== $name ($(left) s left)"; T=$(( $(left) - 5 )) "$@"
+  fit_out "${OUT:-}"  # past 8 files (or deeper than $OUT/a/b/file) all but device.txt go into results.tgz
 }
+. "$(dirname "$0")/fit_out.sh"
 ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac precision_sac_updates concurrent_sac seeds_sac trace_sac pooled_reset_sac cb_sac cb_sac_quick lockstep_floor flat_opt_sac_updates flat_opt_sac"
 for p in ${PARTS:-$ALL}; do  # every name checked before anything runs
   case " $ALL " in *" $p "*) ;; *) echo "unknown part $p (parts: $ALL)"; exit 2 ;; esac

@@ -352,6 +352,57 @@ def test_the_queue_bench_minatar_parts_pass_the_benchmark_checks(tmp_path):
 
 
 
+def returned(out, to):
+    """What a device call brings back of ``out`` (at most 8 files, none below ``out/a/b/``), with
+    results.tgz unpacked, copied to ``to``; False if the call would leave a file out."""
+    import shutil
+    import tarfile
+
+    files = [p for p in out.rglob("*") if p.is_file()]
+    if len(files) > 8 or any(len(p.relative_to(out).parts) > 3 for p in files):
+        return False
+    for p in files:
+        (to / p.relative_to(out)).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(p, to / p.relative_to(out))
+    if (to / "results.tgz").exists():
+        with tarfile.open(to / "results.tgz") as tar:
+            tar.extractall(to, filter="data")
+    return True
+
+
+def test_fit_out_folds_what_would_not_come_back_into_one_tarball(tmp_path):
+    """benchmarks/fit_out.sh leaves a folder that comes back whole as it is, and otherwise moves
+    every file but device.txt into results.tgz (listed in MANIFEST.txt), merging with an earlier
+    tarball, the newer copy of a path winning."""
+    out = tmp_path / "out"
+
+    def write(rel, text):
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        (out / rel).write_text(text)
+
+    def fit():
+        subprocess.run(["bash", "benchmarks/fit_out.sh", str(out)], cwd=ROOT, check=True, timeout=60)
+
+    write("device.txt", "gpu")
+    for i in range(7):
+        write(f"part/f{i}.csv", str(i))
+    fit()
+    assert len(list(out.rglob("*.csv"))) == 7 and not (out / "results.tgz").exists()  # 8 files: as they are
+    write("part/a/b/deep.md", "deep")  # too deep (and a 9th file)
+    fit()
+    assert sorted(p.name for p in out.iterdir()) == ["MANIFEST.txt", "device.txt", "results.tgz"]
+    write("part/f0.csv", "newer")
+    for i in range(8):
+        write(f"later/g{i}.log", f"g{i}")
+    fit()
+    assert sorted(p.name for p in out.iterdir()) == ["MANIFEST.txt", "device.txt", "results.tgz"]
+    assert returned(out, tmp_path / "got")
+    got = tmp_path / "got"
+    assert (got / "part" / "f0.csv").read_text() == "newer" and (got / "part" / "f6.csv").read_text() == "6"
+    assert (got / "part" / "a" / "b" / "deep.md").read_text() == "deep" and (got / "later" / "g7.log").is_file()
+    assert len((out / "MANIFEST.txt").read_text().splitlines()) == 7 + 1 + 8
+
+
 def test_gpu_cells_runs_a_queue_of_cells_in_one_background_process(tmp_path):
     """benchmarks/gpu_cells.sh on the CPU with two tiny cells: an unknown cell and a bad override
     are refused before anything runs (``CELL_CHECK=1``: sweep.py --check on each cell); a call
@@ -379,14 +430,19 @@ def test_gpu_cells_runs_a_queue_of_cells_in_one_background_process(tmp_path):
     assert not (tmp_path / "runs").exists()  # the checks wrote nothing
     started = call("cartpole cartpole_retrace", *tiny, timeout="1")
     assert "starting the queue" in started.stdout and "queue still running" in started.stdout, started.stdout
-    assert (tmp_path / "out" / "cartpole_retrace" / "rc.txt").read_text().strip() == "running-or-waiting"
+    assert returned(tmp_path / "out", tmp_path / "got1")
+    assert (tmp_path / "got1" / "cartpole_retrace" / "rc.txt").read_text().strip() == "running-or-waiting"
     waited = call("cartpole cartpole_retrace", *tiny)
     assert "waiting on the running queue" in waited.stdout and "queue done" in waited.stdout, waited.stdout
+    # two cells' ten files and device.txt: more than a device call returns, so folded into results.tgz
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["MANIFEST.txt", "device.txt", "results.tgz"]
+    assert "cartpole_retrace/summary.json" in (tmp_path / "out" / "MANIFEST.txt").read_text()
+    assert returned(tmp_path / "out", tmp_path / "got")
     for cell in ("cartpole", "cartpole_retrace"):
-        got = tmp_path / "out" / cell
+        got = tmp_path / "got" / cell
         assert (got / "rc.txt").read_text().strip() == "0", (got / "sweep.log").read_text()
         assert (got / "metrics.csv").read_text().count("\n") > 1 and (got / "summary.json").is_file()
-    assert "retrace" in (tmp_path / "out" / "cartpole_retrace" / "metrics.csv").read_text()
+    assert "retrace" in (tmp_path / "got" / "cartpole_retrace" / "metrics.csv").read_text()
     t = time.perf_counter()
     again = call("cartpole cartpole_retrace", *tiny)
     assert again.returncode == 0 and "finished earlier" in again.stdout and time.perf_counter() - t < 30
