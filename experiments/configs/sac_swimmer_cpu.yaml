@@ -10,7 +10,8 @@
 #   then: python experiments/collect.py runs/sac/swimmer_cpu sac_swimmer_cpu swimmer
 # As committed, two programs on the same seeds' keys: --only adaptive,n=1,n=4,n=16 collected into the
 # task (9,565 s), and --only n=2,n=8 collected as part n2_n8 (4,546 s). A third program, adaptive
-# with d = 1e4 updates, is sac_swimmer_cpu_decay.yaml (part adaptive_d1e4).
+# with d = 1e4 updates, is sac_swimmer_cpu_decay.yaml (part adaptive_d1e4); Retrace, the seventh
+# target, is sac_swimmer_cpu_retrace.yaml (part retrace).
 agent: sac
 config:
   env: swimmer
