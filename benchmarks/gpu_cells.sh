@@ -6,8 +6,8 @@
 # The first call starts the queue; it and every later call (the same command, on the warm machine)
 # wait up to CELL_TIMEOUT seconds, then bring back what each cell has so far (metrics.csv,
 # summary.json, config.json, its log and exit code, as <cell>/ in $OUT/results.tgz, listed in
-# $OUT/MANIFEST.txt: `tar xzf results.tgz -C DIR`; a queue of one cell's five files come back as they
-# are, under $OUT/<cell>/, as the device returns 8 files at most). The GPU never idles between
+# $OUT/MANIFEST.txt: `tar xzf results.tgz -C DIR`, as the device returns 8 files at most; a one-cell
+# queue's five files come back as they are, under $OUT/<cell>/). The GPU never idles between
 # two cells while a call is being turned around, and no call has to name the next cell. Cells run in
 # the order given with the same extra sweep.py arguments (runs under /tmp/runs/queue.*/<cell>); a cell with a run there is
 # resumed (--resume), one that finished (rc 0) in this queue is skipped. If the queue's process is
