@@ -7,23 +7,24 @@
 # tarball holds, so DIR keeps three files. Unpack with `tar xzf results.tgz -C <dir>`.
 #   . benchmarks/fit_out.sh; fit_out "$OUT"          (or: bash benchmarks/fit_out.sh "$OUT")
 fit_out() {
-  local dir=$1 files deep tmp
+  local dir=$1 tmp
   [ -n "$dir" ] && [ -d "$dir" ] || return 0
-  files=$(find "$dir" -type f | wc -l)
-  deep=$(find "$dir" -mindepth 4 -type f | wc -l)
-  [ "$files" -le 8 ] && [ "$deep" -eq 0 ] && return 0
+  [ "$(find "$dir" -type f | wc -l)" -le 8 ] && [ -z "$(find "$dir" -mindepth 4 -type f -print -quit)" ] && return 0
   tmp=$(mktemp -d) || return 1
-  if [ -f "$dir/results.tgz" ]; then
-    tar xzf "$dir/results.tgz" -C "$tmp" && rm -f "$dir/results.tgz" || { rm -rf "$tmp"; return 1; }
+  # The earlier tarball's files, then this folder's over them (a newer copy of a path wins). Nothing
+  # in DIR is removed until the new tarball and its manifest are in place.
+  if { [ ! -f "$dir/results.tgz" ] || tar xzf "$dir/results.tgz" -C "$tmp"; } &&
+     (cd "$dir" && _fit_out_loose -print0 | tar cf - --null -T -) | tar xf - -C "$tmp" &&
+     tar czf "$dir/results.tgz.new" -C "$tmp" . &&
+     (cd "$tmp" && find . -type f -printf '%s\t%P\n' | sort -k2) > "$dir/MANIFEST.txt.new" &&
+     mv "$dir/results.tgz.new" "$dir/results.tgz" && mv "$dir/MANIFEST.txt.new" "$dir/MANIFEST.txt"; then
+    (cd "$dir" && _fit_out_loose -delete && find . -mindepth 1 -type d -empty -delete)
+  else
+    rm -f "$dir/results.tgz.new" "$dir/MANIFEST.txt.new"; rm -rf "$tmp"; return 1
   fi
-  rm -f "$dir/MANIFEST.txt"
-  # Move the rest in (a file of the same path replaces the tarball's older copy).
-  (cd "$dir" && find . -type f ! -path ./device.txt -print0 | tar cf - --null -T - --remove-files) \
-    | tar xf - -C "$tmp" || { rm -rf "$tmp"; return 1; }
-  find "$dir" -mindepth 1 -type d -empty -delete
-  tar czf "$dir/results.tgz" -C "$tmp" . && (cd "$tmp" && find . -type f -printf '%s\t%P\n' | sort -k2) > "$dir/MANIFEST.txt"
-  local rc=$?
   rm -rf "$tmp"
-  return $rc
+}
+_fit_out_loose() {  # (in DIR) the files that go into the tarball: all but device.txt and its own
+  find . -type f ! -path ./device.txt ! -path ./results.tgz ! -path ./MANIFEST.txt ! -path ./results.tgz.new ! -path ./MANIFEST.txt.new "$@"
 }
 if [ "${BASH_SOURCE[0]}" = "$0" ]; then fit_out "${1:?usage: fit_out.sh DIR}"; fi
