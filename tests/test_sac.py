@@ -507,6 +507,26 @@ def test_compact_replay_trains_identically(target, overlap):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.parametrize("target", ["adaptive", "retrace"])
+def test_replay_sized_to_the_budget_trains_as_a_larger_one(target):
+    """A replay that the run never fills trains exactly as a larger one: sampling draws over the
+    slots written, never over capacity, so ``experiments/configs/sac_humanoid_256k.yaml`` (a
+    262,144-transition replay for 256k steps) gives what the 1M-transition files give over their
+    first 256k steps. 400 steps on 2 lanes write 200 slots per lane; 208 and 512 slots per lane
+    against each other (a 200-step time limit inside, truncation included)."""
+    kw = dict(target=target, steps=400, eval_every=200, learning_starts=50, updates_per_iter=2)
+    results = []
+    for per_lane in (208, 512):
+        tr = sac.make_trainer(tiny_config(buffer_size=2 * per_lane, **kw))
+        state, m = jax.jit(tr.train)(jax.random.PRNGKey(5), tr.variant)
+        assert state.buffer.capacity == per_lane and int(state.buffer.size) == 200
+        results.append((state.params, m))
+    (p_small, m_small), (p_large, m_large) = results
+    for x, y in zip(jax.tree.leaves((p_small, m_small)), jax.tree.leaves((p_large, m_large)),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_pooled_resets_on_pendulum_train_and_add_no_conditional():
     """``--reset-every`` on a gymnax env (Pendulum): the run trains to finite metrics, and the
     refresh is a boundary between scan blocks, so the chunk has no more conditionals than with
