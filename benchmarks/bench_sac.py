@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import gzip
 import json
 import math
 import os
@@ -274,7 +275,8 @@ def profile_updates(out: Path, many, state, variant, updates: int, untraced_s: f
     as ``profile_program.py`` does (per device line: kernels per update, busy fraction of the
     traced span, the largest kernels): is the ~130 us update launch-bound (the device idles
     between small kernels) or busy? ``untraced_s``: one untraced call's wall time. Writes
-    ``profile.json`` and ``profile.md`` under ``out``."""
+    ``profile.json``, ``profile.md`` (each kernel with the HLO op_name it comes from) and
+    ``update.hlo.txt.gz`` under ``out``."""
     import shutil
 
     import profile_program
@@ -286,14 +288,20 @@ def profile_updates(out: Path, many, state, variant, updates: int, untraced_s: f
     if path is None:
         print(f"profile {out.name}: the profiler wrote no trace", flush=True)
         return
-    lines = profile_program.summarise_trace(path, updates)
+    # The optimised HLO of the traced scan (compiled once more, not run), so each kernel of the
+    # tables names the op it comes from.
+    hlo = many.lower(state, jax.random.PRNGKey(3), variant).compile().as_text()
+    with gzip.open(out / "update.hlo.txt.gz", "wt") as f:
+        f.write(hlo)
+    lines = profile_program.annotate(profile_program.summarise_trace(path, updates),
+                                     profile_program.kernel_sources(hlo))
     dev = jax.devices()[0]
     meta = dict(device=f"{dev.platform}:{dev.device_kind}", jax=jax.__version__,
                 date=time.strftime("%Y-%m-%d"), config=f"bench_sac updates: {out.name}", rows=1,
                 iterations=updates, chunk_s=traced_s, untraced_chunk_s=untraced_s,
-                command="bench_sac.py " + " ".join(sys.argv[1:]))
+                traced="updates in the traced scan", command="bench_sac.py " + " ".join(sys.argv[1:]))
     (out / "profile.json").write_text(json.dumps(dict(meta=meta, lines=lines), indent=1))
-    md = profile_program.markdown(meta, lines, traced="updates in the traced scan")
+    md = profile_program.markdown(meta, lines, traced=meta["traced"])
     (out / "profile.md").write_text(md)
     print(md, flush=True)
     shutil.rmtree(trace_dir, ignore_errors=True)

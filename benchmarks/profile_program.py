@@ -10,9 +10,10 @@ the per-iteration kernel count, not FLOPs, sets the pace.
         --chunk-steps 20000 --out DIR                       # GPU
     python benchmarks/profile_program.py --config experiments/configs/cartpole.yaml --quick --out DIR
 
-Writes ``profile.json`` (every line's totals and top events), ``profile.md`` (the same as tables)
-and ``program.hlo.txt.gz`` (the optimised HLO of the chunk); the raw trace is deleted unless
-``--keep-trace``.  The summary is printed as well.
+Writes ``profile.json`` (every line's totals and top events), ``profile.md`` (the same as tables,
+each kernel with the HLO ``op_name`` it comes from) and ``program.hlo.txt.gz`` (the optimised HLO of
+the chunk); the raw trace is deleted unless ``--keep-trace``.  The summary is printed as well.
+``--annotate DIR`` adds the op_names to an earlier profile folder that has its HLO beside it.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import collections
 import glob
 import gzip
 import json
+import re
 import shutil
 import sys
 import time
@@ -83,6 +85,37 @@ def summarise_trace(path: str, iterations: int, top: int = 25) -> list[dict]:
     return lines
 
 
+_HLO_OP = re.compile(r'^\s*(?:ROOT\s+)?%([\w.\-]+) = .*?metadata=\{[^}]*?op_name="([^"]*)"')
+_PLUMBING = re.compile(r"^(jit\(.*\)|pjit\(.*\)|vmap\(\)|while|body|cond|eval_jaxpr|checkpoint|remat|"
+                       r"branch_\d+_fun|closed_call|core_call)$")
+
+
+def kernel_sources(hlo_text: str) -> dict[str, str]:
+    """Where each kernel of a compiled program comes from: ``{kernel name: op_name}``, read from
+    the optimised HLO's ``metadata={op_name=...}``. A kernel in a trace is named after its HLO
+    instruction with dots as underscores (``%loop_concatenate_fusion.1`` runs as
+    ``loop_concatenate_fusion_1``); the op_name keeps only the path segments a reader knows (the
+    module and JAX primitive: ``jvp(QNetworkMinAtar)/Conv_0/concatenate``), not ``jit``, ``vmap``,
+    ``while/body`` and ``eval_jaxpr`` plumbing."""
+    out = {}
+    for line in hlo_text.splitlines():
+        m = _HLO_OP.match(line)
+        if m:
+            kept = [seg for seg in m.group(2).split("/") if seg and not _PLUMBING.match(seg)]
+            out.setdefault(m.group(1).replace(".", "_"), "/".join(kept))
+    return out
+
+
+def annotate(lines: list[dict], sources: dict[str, str]) -> list[dict]:
+    """``lines`` (``summarise_trace``) with each top event's ``source`` (``kernel_sources``) where
+    the HLO names it."""
+    for ln in lines:
+        for t in ln["top"]:
+            if t["name"] in sources:
+                t["source"] = sources[t["name"]]
+    return lines
+
+
 def trace_once(trace_dir: Path, run) -> tuple[float, str | None]:
     """Trace one call of ``run()`` (waited on) into a fresh ``trace_dir``: its wall time and the
     profiler's ``.xplane.pb`` file (None if the profiler wrote none)."""
@@ -109,10 +142,35 @@ def markdown(meta: dict, lines: list[dict], top: int = 12,
     for ln in lines:
         if not ln["plane"].startswith("/device"):
             continue
+        shown = ln["top"][:top]
+        if any("source" in t for t in shown):  # the HLO says where each kernel comes from
+            out += ["", f"**{ln['plane']} / {ln['line']}**: largest by summed time", "",
+                    "| name | count | sum ms | mean us | from (HLO op_name) |", "|---|---|---|---|---|"]
+            out += [f"| `{t['name'][:90]}` | {t['count']:,} | {t['sum_ms']} | {t['mean_us']} | "
+                    f"{'`' + t['source'][:120] + '`' if t.get('source') else '-'} |" for t in shown]
+            continue
         out += ["", f"**{ln['plane']} / {ln['line']}**: largest by summed time", "",
                 "| name | count | sum ms | mean us |", "|---|---|---|---|"]
-        out += [f"| `{t['name'][:90]}` | {t['count']:,} | {t['sum_ms']} | {t['mean_us']} |" for t in ln["top"][:top]]
+        out += [f"| `{t['name'][:90]}` | {t['count']:,} | {t['sum_ms']} | {t['mean_us']} |" for t in shown]
     return "\n".join(out) + "\n"
+
+
+def annotate_folder(folder: Path) -> int:
+    """``--annotate``: an earlier profile's tables with where each kernel comes from."""
+    hlo = sorted(folder.glob("*.hlo.txt.gz"))
+    if not (folder / "profile.json").is_file() or not hlo:
+        print(f"profile_program: error: {folder} needs profile.json and a *.hlo.txt.gz beside it",
+              file=sys.stderr)
+        return 2
+    with gzip.open(hlo[0], "rt") as f:
+        sources = kernel_sources(f.read())
+    prof = json.loads((folder / "profile.json").read_text())
+    prof["lines"] = annotate(prof["lines"], sources)
+    (folder / "profile.json").write_text(json.dumps(prof, indent=1))
+    traced = prof["meta"].get("traced", "training iterations in the traced chunk (plus its evaluation)")
+    (folder / "profile.md").write_text(markdown(prof["meta"], prof["lines"], traced=traced))
+    print((folder / "profile.md").read_text())
+    return 0
 
 
 def main(argv=None) -> int:
@@ -123,8 +181,15 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk-steps", type=int, default=20_000, help="env steps per row of the traced chunk")
     ap.add_argument("--quick", action="store_true", help="tiny sizes for a CPU check")
     ap.add_argument("--keep-trace", action="store_true", help="keep the raw profiler trace under --out")
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out", default="", help="the folder the profile is written to (required)")
+    ap.add_argument("--annotate", default="", metavar="DIR",
+                    help="compile and trace nothing: add each kernel's HLO op_name to the profile.json "
+                         "and profile.md of DIR, from the HLO beside them (*.hlo.txt.gz)")
     a = ap.parse_args(argv)
+    if a.annotate:
+        return annotate_folder(Path(a.annotate))
+    if not a.out:
+        ap.error("--out is required")
     out = Path(a.out)
     try:
         spec = load_file(a.config)
@@ -157,14 +222,15 @@ def main(argv=None) -> int:
     if path is None:
         print("profile_program: error: the profiler wrote no trace", file=sys.stderr)
         return 1
-    lines = summarise_trace(path, iterations)
+    lines = annotate(summarise_trace(path, iterations), kernel_sources(compiled.as_text()))
     dev = jax.devices()[0]
     meta = dict(device=f"{dev.platform}:{dev.device_kind}", jax=jax.__version__, date=time.strftime("%Y-%m-%d"),
                 config=Path(a.config).name, rows=rows, env_steps_per_row=spc, iterations=iterations,
                 compile_s=round(compile_s, 1), chunk_s=traced_s, untraced_chunk_s=untraced_s,
+                traced="training iterations in the traced chunk (plus its evaluation)",
                 command="profile_program.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     (out / "profile.json").write_text(json.dumps(dict(meta=meta, lines=lines), indent=1))
-    md = markdown(meta, lines)
+    md = markdown(meta, lines, traced=meta["traced"])
     (out / "profile.md").write_text(md)
     print(md)
     if not a.keep_trace:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 import os
 import random
@@ -142,6 +143,9 @@ def test_bench_sac_times_and_profiles_the_update_scans(tmp_path, capsys):
     assert all(ln["events_per_iteration"] == round(ln["events"] / 8, 1) for ln in lines)
     assert "updates in the traced scan" in (out / "n_1" / "profile.md").read_text()
     assert not (out / "n_1" / "trace").exists()
+    # The scan's optimised HLO comes along, so a GPU profile's kernels can be named afterwards.
+    with gzip.open(out / "n_1" / "update.hlo.txt.gz", "rt") as f:
+        assert "ENTRY" in f.read()
 
 
 def test_gpu_scripts_parse_and_the_queue_checks_before_running(tmp_path):
@@ -179,6 +183,40 @@ def test_profile_program_summarises_a_traced_chunk(tmp_path):
     assert prof["meta"]["rows"] == 1 and prof["meta"]["iterations"] > 0
     assert prof["lines"] and all(ln["events"] > 0 and ln["busy_ms"] <= ln["span_ms"] + 1e-6 for ln in prof["lines"])
     assert (tmp_path / "program.hlo.txt.gz").stat().st_size > 0 and not (tmp_path / "trace").exists()
+
+
+def test_kernel_sources_name_each_kernel_after_its_hlo_op(tmp_path, capsys):
+    """A trace names a kernel after its HLO instruction with dots as underscores; its source is
+    the op_name without jit / vmap / while plumbing. ``--annotate`` adds it to an old profile."""
+    pp = load("profile_program")
+    hlo = "\n".join([
+        '  %loop_concatenate_fusion.1 = f32[24,128,8,8,90]{4,3,2,1,0} fusion(%a, %b), kind=kLoop, '
+        'calls=%fused_concatenate.8, metadata={op_name="jit(run_chunk)/vmap()/while/body/eval_jaxpr/'
+        'jvp(QNetworkMinAtar)/Conv_0/concatenate" scheduling_name="loop_concatenate_fusion.1"}',
+        '  ROOT %gemm_fusion_dot.19 = f32[24,8192,16]{2,1,0} fusion(%c), kind=kCustom, '
+        'metadata={op_name="jit(run_chunk)/while/body/QNetworkMinAtar/Conv_0/dot_general"}',
+        "  %add.5 = f32[4]{0} add(f32[4]{0} %a, f32[4]{0} %b)",
+    ])
+    sources = pp.kernel_sources(hlo)
+    assert sources == {"loop_concatenate_fusion_1": "jvp(QNetworkMinAtar)/Conv_0/concatenate",
+                       "gemm_fusion_dot_19": "QNetworkMinAtar/Conv_0/dot_general"}
+    top = [dict(name="gemm_fusion_dot_19", count=2, sum_ms=0.1, mean_us=50.0),
+           dict(name="memcpy32_post", count=9, sum_ms=0.01, mean_us=1.1)]
+    lines = [dict(plane="/device:GPU:0", line="Stream #14", events=11, events_per_iteration=5.5,
+                  distinct=2, sum_ms=0.11, busy_ms=0.1, span_ms=0.2, busy_frac=0.5, top=top)]
+    meta = dict(device="gpu:X", jax="0", date="d", config="c", rows=1, iterations=2, chunk_s=1.0,
+                untraced_chunk_s=1.0, traced="updates in the traced scan")
+    (tmp_path / "profile.json").write_text(json.dumps(dict(meta=meta, lines=lines)))
+    with gzip.open(tmp_path / "update.hlo.txt.gz", "wt") as f:
+        f.write(hlo)
+    assert pp.main(["--annotate", str(tmp_path)]) == 0
+    md = (tmp_path / "profile.md").read_text()
+    assert "| `gemm_fusion_dot_19` | 2 | 0.1 | 50.0 | `QNetworkMinAtar/Conv_0/dot_general` |" in md
+    assert "| `memcpy32_post` | 9 | 0.01 | 1.1 | - |" in md and "updates in the traced scan" in md
+    saved = json.loads((tmp_path / "profile.json").read_text())["lines"][0]["top"]
+    assert saved[0]["source"] == "QNetworkMinAtar/Conv_0/dot_general" and "source" not in saved[1]
+    assert pp.main(["--annotate", str(tmp_path / "none")]) == 2
+    assert "needs profile.json" in capsys.readouterr().err
 
 
 def test_profile_program_bad_override_fails_before_compiling(tmp_path, capsys):
