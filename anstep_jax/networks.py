@@ -45,19 +45,24 @@ class Conv3x3Matmul(nn.Module):
 
     @nn.compact
     def __call__(self, x):
+        """``x``: float, or ``uint8`` planes whose patches are built in ``uint8`` (a quarter of the
+        f32 patches' bytes) and converted to f32 only as the matmul reads them; exact, since every
+        ``uint8`` value is an f32 (``conv_impl=matmul_narrow``)."""
         c = x.shape[-1]
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (3, 3, c, self.features))
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
         h, w = x.shape[-3] - 2, x.shape[-2] - 2
         patches = jnp.concatenate([x[..., i:i + h, j:j + w, :] for i in range(3) for j in range(3)],
                                   axis=-1)  # [..., h, w, 9C] in (row, column, channel) order
-        return patches @ kernel.reshape(9 * c, self.features) + bias
+        return patches.astype(jnp.float32) @ kernel.reshape(9 * c, self.features) + bias
 
 
 class QNetworkMinAtar(nn.Module):
     """MinAtar Q network of Young & Tian (2019): one 3x3 conv with 16 filters, then 128 units.
-    ``conv_impl``: ``xla`` (``lax.conv``) or ``matmul`` (:class:`Conv3x3Matmul`; same parameters
-    and outputs)."""
+    ``conv_impl``: ``xla`` (``lax.conv``), ``matmul`` (:class:`Conv3x3Matmul`; same parameters
+    and outputs) or ``matmul_narrow`` (the same, with boolean or ``uint8`` observations' patches
+    built in ``uint8``: the same values and outputs, fewer bytes written and read; float
+    observations take the ``matmul`` path)."""
 
     num_actions: int
     filters: int = 16
@@ -66,15 +71,16 @@ class QNetworkMinAtar(nn.Module):
 
     @nn.compact
     def __call__(self, obs):
-        x = obs.astype(jnp.float32)
+        narrow = self.conv_impl == "matmul_narrow" and (obs.dtype == jnp.bool_ or obs.dtype == jnp.uint8)
+        x = obs.astype(jnp.uint8 if narrow else jnp.float32)
         lead = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:])
-        if self.conv_impl == "matmul":
+        if self.conv_impl in ("matmul", "matmul_narrow"):
             conv = Conv3x3Matmul(self.filters, name="Conv_0")
         elif self.conv_impl == "xla":
             conv = nn.Conv(self.filters, (3, 3), strides=1, padding="VALID", name="Conv_0")
         else:
-            raise ValueError(f"conv_impl must be 'xla' or 'matmul', got {self.conv_impl!r}")
+            raise ValueError(f"conv_impl must be 'xla', 'matmul' or 'matmul_narrow', got {self.conv_impl!r}")
         x = nn.relu(conv(x))
         x = x.reshape(x.shape[0], -1)
         x = nn.relu(nn.Dense(self.hidden)(x))

@@ -73,6 +73,11 @@
 #                         lockstep evaluation envs in one step): what riding the evaluation costs a step.
 #                         Each env count compiles two rolls (our adapter, the raw brax step); 70 s each
 #                         was too little on an H200 (session 33: both killed before a row)
+#   conv_narrow   ~260 s  the MinAtar conv's patches built in uint8 (conv_impl=matmul_narrow, the same
+#                         outputs) against matmul on Seaquest and Freeway (the two slowest games, 10 and 7
+#                         planes), one process per game, two timed 50k-step chunks per setting: the
+#                         patch concatenations and the matmuls reading them are 26% of a Seaquest iteration
+#                         (session 34's profile)
 # (Session 9 ran dqn_cartpole, base and dqn_breakout; overlap aborted in XLA's compiler with the
 # stream annotation, which is now opt-in: --update-stream.)
 # PARTS="overlap base" picks and orders them.
@@ -86,7 +91,7 @@ part() {  # part NAME ESTIMATE_S COMMAND...: run COMMAND with T (seconds it may 
   fit_out "${OUT:-}"  # past 8 files (or deeper than $OUT/a/b/file) all but device.txt go into results.tgz
 }
 . "$(dirname "$0")/fit_out.sh"
-ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac precision_sac_updates concurrent_sac seeds_sac trace_sac pooled_reset_sac cb_sac cb_sac_quick lockstep_floor flat_opt_sac_updates flat_opt_sac"
+ALL="overlap base dqn_cartpole dqn_breakout overlap_cb profile_minatar profile_seaquest seaquest_gather probe_minatar minatar_cb profile_sac compact_minatar compact_sac pooled_reset_minatar overlap_floor concurrent_minatar pooled_reset_games precision_minatar precision_sac precision_sac_updates concurrent_sac seeds_sac trace_sac pooled_reset_sac cb_sac cb_sac_quick lockstep_floor flat_opt_sac_updates flat_opt_sac conv_narrow"
 for p in ${PARTS:-$ALL}; do  # every name checked before anything runs
   case " $ALL " in *" $p "*) ;; *) echo "unknown part $p (parts: $ALL)"; exit 2 ;; esac
 done
@@ -118,6 +123,7 @@ for p in ${PARTS:-$ALL}; do
     cb_sac) part $p 500 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor,ours --update-variants n=1 --update-reps 640 --steps 256000 --num-evals 2 --out $OUT/cb_sac/$s > $OUT/cb_sac_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||chunk|compiled|Error" $OUT/cb_sac_$s.log | tail -n 9 | cut -c1-300; done' ;;
     flat_opt_sac_updates) part $p 270 bash -c 'timeout $T python benchmarks/bench_sac.py --order updates --update-variants "n=1,n=1 flat-optimizer,adaptive n_max=32,adaptive n_max=32 flat-optimizer" --update-reps 640 --profile-updates $OUT/flat_opt_sac_updates/profile --out $OUT/flat_opt_sac_updates > $OUT/flat_opt_sac_updates.log 2>&1; echo "  rc=$?"; grep -E "^\\| (update|learn)|^\\| /device|Error" $OUT/flat_opt_sac_updates.log | cut -c1-200' ;;
     flat_opt_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field flat_optimizer --values false,true --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/flat_opt_sac > $OUT/flat_opt_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/flat_opt_sac.log' ;;
+    conv_narrow) part $p 260 bash -c 'for g in seaquest freeway; do timeout $(( T / 2 )) python benchmarks/bench_minatar.py --config experiments/configs/minatar_$g.yaml --field conv_impl --values matmul,matmul_narrow --chunk-steps 50000 --chunks 2 --out $OUT/conv_narrow_$g > $OUT/conv_narrow_$g.log 2>&1; echo "  $g rc=$?"; tail -n 4 $OUT/conv_narrow_$g.log; done' ;;
     lockstep_floor) part $p 300 bash -c 'for n in 128 144; do timeout $(( T / 2 )) python benchmarks/bench_sac.py --num-envs $n --order floor --out $OUT/lockstep_floor/$n > $OUT/lockstep_floor_$n.log 2>&1; echo "  $n envs rc=$?"; grep -E "^\\| simulator|Error" $OUT/lockstep_floor_$n.log | cut -c1-200; done' ;;
     cb_sac_quick) part $p 290 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor --update-variants "n=1,adaptive n_max=32" --update-reps 640 --out $OUT/cb_sac_quick/$s > $OUT/cb_sac_quick_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||Error" $OUT/cb_sac_quick_$s.log | tail -n 8 | cut -c1-300; done' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;

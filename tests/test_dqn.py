@@ -126,8 +126,58 @@ def test_matmul_conv_equals_lax_conv(channels):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.parametrize("dtype", [jnp.bool_, jnp.uint8])
+def test_narrow_patches_give_the_matmul_conv_exactly(dtype):
+    """``matmul_narrow`` on boolean (MinAtar's replay) or uint8 planes: the same parameters as
+    ``matmul``, and bit for bit the Q values and parameter gradients ``matmul`` gives on the same
+    planes as f32, under vmap over parameters; float planes take the matmul path itself."""
+    from anstep_jax.networks import QNetworkMinAtar
+
+    nets = {impl: QNetworkMinAtar(num_actions=5, conv_impl=impl) for impl in ("matmul", "matmul_narrow")}
+    raw = jax.random.randint(jax.random.PRNGKey(0), (7, 10, 10, 10), 0, 2 if dtype == jnp.bool_ else 256)
+    planes = raw.astype(dtype)
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    params = {k: jax.vmap(lambda key, n=n: n.init(key, planes[:1].astype(jnp.float32)))(keys)
+              for k, n in nets.items()}
+    for a, b in zip(jax.tree.leaves(params["matmul"]), jax.tree.leaves(params["matmul_narrow"]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    p = params["matmul"]
+
+    def loss(p, impl, obs):
+        return jnp.sum(jax.vmap(nets[impl].apply, in_axes=(0, None))(p, obs) ** 2)
+
+    wide = planes.astype(jnp.float32)
+    np.testing.assert_array_equal(jax.jit(jax.vmap(nets["matmul_narrow"].apply, in_axes=(0, None)))(p, planes),
+                                  jax.jit(jax.vmap(nets["matmul"].apply, in_axes=(0, None)))(p, wide))
+    g_narrow = jax.jit(jax.grad(loss), static_argnums=1)(p, "matmul_narrow", planes)
+    g_wide = jax.jit(jax.grad(loss), static_argnums=1)(p, "matmul", wide)
+    for a, b in zip(jax.tree.leaves(g_narrow), jax.tree.leaves(g_wide), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # The narrow patches really are uint8 in the program, and float input keeps the f32 path.
+    hlo = jax.jit(nets["matmul_narrow"].apply).lower(jax.tree.map(lambda x: x[0], p), planes).as_text()
+    assert "tensor<7x8x8x90xui8>" in hlo
+    hlo_f = jax.jit(nets["matmul_narrow"].apply).lower(jax.tree.map(lambda x: x[0], p), wide).as_text()
+    assert "ui8" not in hlo_f
+
+
+def test_narrow_conv_trains_breakout_exactly_as_the_matmul_conv():
+    """The whole DQN program on MinAtar (boolean replay, adaptive targets) with ``matmul_narrow``:
+    the same parameters and metrics as ``matmul`` after training."""
+    results = []
+    for impl in ("matmul", "matmul_narrow"):
+        cfg = dqn.DQNConfig(env="Breakout-MinAtar", conv_impl=impl, num_envs=2, buffer_size=400,
+                            batch_size=8, learning_starts=40, steps=240, eval_every=120,
+                            eval_episodes=1, target="adaptive", n_max=4, decay=0.25,
+                            decay_unit="buffer", target_update_every=20)
+        tr = dqn.make_trainer(cfg)
+        state, m = jax.jit(tr.train)(jax.random.PRNGKey(2), tr.variant)
+        results.append((state.params, m))
+    for a, b in zip(jax.tree.leaves(results[0]), jax.tree.leaves(results[1]), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_unknown_conv_impl_is_rejected_before_compiling():
-    with pytest.raises(ConfigError, match="--conv-impl must be one of xla, matmul"):
+    with pytest.raises(ConfigError, match="--conv-impl must be one of xla, matmul, matmul_narrow"):
         dqn.DQNConfig(env="Breakout-MinAtar", conv_impl="cudnn").validate()
 
 

@@ -65,9 +65,11 @@ class DQNConfig(RunConfig):
     target_epsilon: float = _f(0.0, "epsilon of Retrace's target policy pi (greedy when 0)")
     network: str = _f("auto", "Q network: auto (conv for MinAtar, MLP otherwise), mlp (on flattened "
                       "observations), conv", choices=("auto", "mlp", "conv"))
-    conv_impl: str = _f("xla", "how the conv network's 3x3 conv runs: xla (lax.conv) or matmul (its "
+    conv_impl: str = _f("xla", "how the conv network's 3x3 conv runs: xla (lax.conv), matmul (its "
                         "patches times the kernel, a batched matmul under vmap over seeds; same "
-                        "parameters and outputs)", choices=("xla", "matmul"))
+                        "parameters and outputs) or matmul_narrow (matmul with MinAtar's boolean "
+                        "planes' patches kept in uint8 until the matmul reads them; same outputs)",
+                        choices=("xla", "matmul", "matmul_narrow"))
     double: bool = _f(True, "double DQN bootstrap (online argmax, target value)")
     huber: bool = _f(False, "Huber loss instead of squared error (Huber diverged on CartPole here: docs/dqn.md)")
     max_grad_norm: float = _f(10.0, "global gradient-norm clip (0: off)")
@@ -212,8 +214,11 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
         optax.adam(config.lr),
     )
 
+    # matmul_narrow reads boolean planes as they are stored; every other conv_impl takes f32.
+    narrow_obs = config.conv_impl == "matmul_narrow"
+
     def q_values(params, obs):
-        return q_net.apply(params, obs.astype(jnp.float32))
+        return q_net.apply(params, obs if narrow_obs else obs.astype(jnp.float32))
 
     def init(key, variant: TargetParams) -> DQNState:
         del variant
