@@ -210,22 +210,29 @@ def run_ours(a, name, seeds=1, **kw) -> dict:
 
 
 def run_floor(a) -> list[dict]:
-    """Random actions through our adapter (with fresh resets), and the raw brax step, 100-step scans."""
+    """Random actions through our adapter (with fresh resets), and the raw brax step, 100-step
+    scans. ``--floor-envs`` times the adapter at several env counts in one process (e.g. 128 and
+    144: a lockstep chunk's 128 training and 16 evaluation envs); ``--floor-raw 0`` skips the raw
+    brax step, whose compilation costs as much again."""
     rows = []
     env = sac.make_env_for(our_config(a))
-    n = a.num_envs
+    counts = a.floor_envs or [a.num_envs]
+    n = counts[0]
     T = 100
 
-    @jax.jit
-    def adapter_roll(state, key):
-        def body(s, k):
-            k1, k2 = jax.random.split(k)
-            act = jax.random.uniform(k1, (n, env.num_actions), minval=env.action_low, maxval=env.action_high)
-            s, st = jax.vmap(env.step)(jax.random.split(k2, n), s, act)
-            return s, st.reward
-        return jax.lax.scan(body, state, jax.random.split(key, T))
+    def make_adapter_roll(n):
+        @jax.jit
+        def adapter_roll(state, key):
+            def body(s, k):
+                k1, k2 = jax.random.split(k)
+                act = jax.random.uniform(k1, (n, env.num_actions), minval=env.action_low,
+                                         maxval=env.action_high)
+                s, st = jax.vmap(env.step)(jax.random.split(k2, n), s, act)
+                return s, st.reward
+            return jax.lax.scan(body, state, jax.random.split(key, T))
+        return adapter_roll
 
-    def floor_row(name, roll, state, reps=5):
+    def floor_row(name, roll, state, reps=5, n=n):
         """Compile (first call), then the mean time of ``reps`` rolls of T batched steps."""
         (state, _), c = timed(roll, state, jax.random.PRNGKey(1))
         t = time.perf_counter()
@@ -236,9 +243,12 @@ def run_floor(a) -> list[dict]:
         return dict(name=name, wall_s=dt, env_steps=n * T, steps_per_s=n * T / dt, first_eval_s=c,
                     final_return=math.nan)
 
-    _, state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
-    rows.append(floor_row("simulator: our adapter, random actions", adapter_roll, state))
-    if env.family == "brax":
+    for count in counts:
+        _, state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), count))
+        suffix = f" ({count} envs)" if len(counts) > 1 else ""
+        rows.append(floor_row("simulator: our adapter, random actions" + suffix,
+                              make_adapter_roll(count), state, n=count))
+    if env.family == "brax" and a.floor_raw:
         from anstep_jax import envs_brax
 
         benv = envs_brax.make_brax_env(a.env)
@@ -371,6 +381,11 @@ def main(argv=None):
     p.add_argument("--num-envs", type=int, default=None,
                    help="parallel envs (default brax's 128; 8 with --quick), e.g. 144 for the floor "
                         "of a lockstep chunk (128 training + 16 evaluation envs in one step)")
+    p.add_argument("--floor-envs", default="", metavar="N,N",
+                   help="the 'floor' part at each of these env counts, in one process (default: "
+                        "--num-envs), e.g. 128,144 for what a lockstep chunk's 16 evaluation envs cost")
+    p.add_argument("--floor-raw", type=int, default=1,
+                   help="1: the 'floor' part also times the raw brax step (at the first count); 0: skip it")
     p.add_argument("--out", default="")
     p.add_argument("--skip", default="", help="comma list of parts to skip: brax,ours,adaptive,ours_more,floor,seeds,updates,overlap")
     p.add_argument("--order", default="floor,ours,brax,ours_more,seeds,updates",
@@ -411,6 +426,12 @@ def main(argv=None):
         p.error(f"--update-reps must be >= 1, got {a.update_reps}")
     if a.num_envs is not None and a.num_envs < 1:
         p.error(f"--num-envs must be >= 1, got {a.num_envs}")
+    try:
+        a.floor_envs = [int(x) for x in a.floor_envs.split(",") if x.strip()]
+    except ValueError:
+        p.error(f"--floor-envs must be a comma list of env counts, got {a.floor_envs!r}")
+    if any(x < 1 for x in a.floor_envs):
+        p.error(f"--floor-envs must be >= 1 each, got {a.floor_envs}")
     if a.quick:
         defaults = dict(env="Pendulum-v1", steps=4000, num_envs=8, batch_size=64, updates_per_iter=4,
                         buffer_size=8192, learning_starts=512, eval_episodes=4, num_evals=4,

@@ -69,10 +69,10 @@
 #                         training's Learner.learn scan, which is traced once (--profile-updates): kernels per update,
 #                         the device's busy fraction, the largest kernels (is the update launch-bound?)
 #   flat_opt_sac  ~300 s  the same A/B for the 8-seed halfcheetah training program, one timed 128k-step chunk each
-#   lockstep_floor ~300 s the simulator alone on halfcheetah at 128 and 144 envs (128 training + 16
+#   lockstep_floor ~200 s the simulator alone on halfcheetah at 128 and 144 envs (128 training + 16
 #                         lockstep evaluation envs in one step): what riding the evaluation costs a step.
-#                         Each env count compiles two rolls (our adapter, the raw brax step); 70 s each
-#                         was too little on an H200 (session 33: both killed before a row)
+#                         One process, our adapter's roll only (--floor-envs 128,144 --floor-raw 0): two
+#                         rolls per env count, 70 s each, were too little on an H200 (session 33)
 #   conv_narrow   ~260 s  the MinAtar conv's patches built in uint8 (conv_impl=matmul_narrow, the same
 #                         outputs) against matmul on Seaquest and Freeway (the two slowest games, 10 and 7
 #                         planes), one process per game, two timed 50k-step chunks per setting: the
@@ -124,7 +124,7 @@ for p in ${PARTS:-$ALL}; do
     flat_opt_sac_updates) part $p 270 bash -c 'timeout $T python benchmarks/bench_sac.py --order updates --update-variants "n=1,n=1 flat-optimizer,adaptive n_max=32,adaptive n_max=32 flat-optimizer" --update-reps 640 --profile-updates $OUT/flat_opt_sac_updates/profile --out $OUT/flat_opt_sac_updates > $OUT/flat_opt_sac_updates.log 2>&1; echo "  rc=$?"; grep -E "^\\| (update|learn)|^\\| /device|Error" $OUT/flat_opt_sac_updates.log | cut -c1-200' ;;
     flat_opt_sac) part $p 300 bash -c 'timeout $T python benchmarks/bench_minatar.py --config experiments/configs/sac_halfcheetah_8seeds.yaml --only n=1 --field flat_optimizer --values false,true --chunk-steps 128000 --chunks 1 --full-steps 1024000 --out $OUT/flat_opt_sac > $OUT/flat_opt_sac.log 2>&1; echo "  rc=$?"; tail -n 4 $OUT/flat_opt_sac.log' ;;
     conv_narrow) part $p 260 bash -c 'for g in seaquest freeway; do timeout $(( T / 2 )) python benchmarks/bench_minatar.py --config experiments/configs/minatar_$g.yaml --field conv_impl --values matmul,matmul_narrow --chunk-steps 50000 --chunks 2 --out $OUT/conv_narrow_$g > $OUT/conv_narrow_$g.log 2>&1; echo "  $g rc=$?"; tail -n 4 $OUT/conv_narrow_$g.log; done' ;;
-    lockstep_floor) part $p 300 bash -c 'for n in 128 144; do timeout $(( T / 2 )) python benchmarks/bench_sac.py --num-envs $n --order floor --out $OUT/lockstep_floor/$n > $OUT/lockstep_floor_$n.log 2>&1; echo "  $n envs rc=$?"; grep -E "^\\| simulator|Error" $OUT/lockstep_floor_$n.log | cut -c1-200; done' ;;
+    lockstep_floor) part $p 200 bash -c 'timeout $T python benchmarks/bench_sac.py --order floor --floor-envs 128,144 --floor-raw 0 --out $OUT/lockstep_floor > $OUT/lockstep_floor.log 2>&1; echo "  rc=$?"; grep -E "^\\| simulator|Error" $OUT/lockstep_floor.log | cut -c1-200' ;;
     cb_sac_quick) part $p 290 bash -c '. benchmarks/xla_flags.sh; for s in none cb; do f=""; [ $s = cb ] && f="$CB"; XLA_FLAGS="$f" timeout $(( T / 2 )) python benchmarks/bench_sac.py --order updates,floor --update-variants "n=1,adaptive n_max=32" --update-reps 640 --out $OUT/cb_sac_quick/$s > $OUT/cb_sac_quick_$s.log 2>&1; echo "  $s rc=$?"; grep -E "^\\||Error" $OUT/cb_sac_quick_$s.log | tail -n 8 | cut -c1-300; done' ;;
     overlap_cb) part $p 300 bash -c 'SETTINGS=stream+cb ORDER=floor,overlap T_OVERLAP=$T bash benchmarks/gpu_sac_overlap.sh' ;;
   esac

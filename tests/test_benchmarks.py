@@ -148,6 +148,20 @@ def test_bench_sac_times_and_profiles_the_update_scans(tmp_path, capsys):
         assert "ENTRY" in f.read()
 
 
+def test_bench_sac_floor_at_several_env_counts_in_one_process(tmp_path, capsys):
+    """``--floor-envs 4,8``: one simulator row per env count, each counting its own env steps
+    (what lockstep_floor asks at 128 and 144 envs); a bad list fails before anything runs."""
+    load("bench_sac").main(["--quick", "--order", "floor", "--floor-envs", "4,8", "--floor-raw", "0",
+                            "--out", str(tmp_path / "fl")])
+    rows = {r["name"]: r for r in json.loads((tmp_path / "fl" / "results.json").read_text())["rows"]}
+    assert set(rows) == {f"simulator: our adapter, random actions ({n} envs)" for n in (4, 8)}
+    assert [rows[f"simulator: our adapter, random actions ({n} envs)"]["env_steps"] for n in (4, 8)] == [400, 800]
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        load("bench_sac").main(["--quick", "--floor-envs", "4,0", "--out", str(tmp_path / "never")])
+    assert "--floor-envs must be >= 1" in capsys.readouterr().err and not (tmp_path / "never").exists()
+
+
 def test_gpu_scripts_parse_and_the_queue_checks_before_running(tmp_path):
     for script in sorted((ROOT / "benchmarks").glob("*.sh")):
         assert subprocess.run(["bash", "-n", str(script)]).returncode == 0, script.name
