@@ -56,11 +56,13 @@ RUN_DIRS = ("checkpoints", "tb")
 METRIC_COLUMNS = (
     "chunk", "env_steps", "seed", "variant", "eval_return", "train_return", "mean_n_effective",
     "mean_policy_age", "loss", "q_mean", "updates", "sps", "wall_s", "eval_env_steps",
-    *N_DISTRIBUTION_COLUMNS, "mean_trace_reach",
+    *N_DISTRIBUTION_COLUMNS, "mean_trace_reach", "actor_loss", "alpha", "entropy",
 )  # added later, so absent in old runs: eval_env_steps (the env steps of the evaluated policy),
-# the effective n's distribution (common.n_distribution: percentiles, fraction clipped) and the
+# the effective n's distribution (common.n_distribution: percentiles, fraction clipped), the
 # mean trace reach (the n of n-step; for Retrace targets.retrace_reach, the steps its
-# traces c = lambda min(1, pi/mu) leave, where mean_n_effective is the window it may use)
+# traces c = lambda min(1, pi/mu) leave, where mean_n_effective is the window it may use) and
+# SAC's actor loss, entropy temperature (at the chunk's end) and policy entropy (the mean of
+# -log pi over the chunk's updates); the last three are empty for DQN
 TIMING_COLUMNS = ("sps", "wall_s")  # the only columns that differ between identical runs
 # Fields that may change on --resume: they do not change what is computed.
 RESUME_MAY_CHANGE = {"resume", "overwrite", "progress", "out", "config", "keep", "checkpoint_every",
@@ -530,7 +532,7 @@ class _TensorBoard:
             if math.isfinite(float(r["eval_return"])):
                 w.add_scalar("eval_return", float(r["eval_return"]), int(r.get("eval_env_steps") or step))
             for k in ("train_return", "mean_n_effective", "mean_policy_age", "loss", "q_mean",
-                      *N_DISTRIBUTION_COLUMNS, "mean_trace_reach"):
+                      *N_DISTRIBUTION_COLUMNS, "mean_trace_reach", "actor_loss", "alpha", "entropy"):
                 if r.get(k) in (None, ""):
                     continue
                 v = float(r[k])

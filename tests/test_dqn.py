@@ -284,6 +284,8 @@ def test_compact_replay_checkpoint_resumes_bit_exact(tmp_path):
     assert json.loads((tmp_path / "cut" / "summary.json").read_text())["status"] == "complete"
     assert rows(tmp_path / "ref") == rows(tmp_path / "cut")
     assert len(rows(tmp_path / "ref")) == 3
+    # SAC's own columns stay empty for DQN
+    assert all(r[k] == "" for r in rows(tmp_path / "ref") for k in ("alpha", "entropy", "actor_loss"))
 
 
 @pytest.mark.parametrize("iters, every", [(12, 4), (10, 4), (3, 4), (8, 1)])

@@ -507,6 +507,26 @@ def test_compact_replay_trains_identically(target, overlap):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+def test_metrics_csv_keeps_the_temperature_entropy_and_actor_loss(tmp_path):
+    """A SAC run's metrics.csv has ``alpha`` (the temperature at the chunk's end, positive and
+    moving under autotuning), ``entropy`` and ``actor_loss`` filled in on chunks that learned."""
+    import csv
+
+    from anstep_jax import run as run_lib
+
+    cfg = tiny_config(steps=80, eval_every=20, learning_starts=20, updates_per_iter=2,
+                      out=str(tmp_path / "run"), progress=False, checkpoint_every=0)
+    run_lib.run("sac", cfg, sac.make_trainer)
+    with (tmp_path / "run" / "metrics.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4
+    alphas = [float(r["alpha"]) for r in rows]
+    assert all(a > 0 for a in alphas) and len(set(alphas)) == 4  # the temperature is tuned
+    learned = [r for r in rows if int(r["updates"]) > 0]
+    assert learned and all(np.isfinite(float(r["entropy"])) and np.isfinite(float(r["actor_loss"]))
+                           for r in learned)
+
+
 @pytest.mark.parametrize("target", ["adaptive", "retrace"])
 def test_replay_sized_to_the_budget_trains_as_a_larger_one(target):
     """A replay that the run never fills trains exactly as a larger one: sampling draws over the
