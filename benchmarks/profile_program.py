@@ -128,8 +128,10 @@ def trace_once(trace_dir: Path, run) -> tuple[float, str | None]:
     return traced_s, (paths[0] if paths else None)
 
 
-def markdown(meta: dict, lines: list[dict], top: int = 12,
-             traced: str = "training iterations in the traced chunk (plus its evaluation)") -> str:
+CHUNK_TRACED = "training iterations in the traced chunk (plus its evaluation)"
+
+
+def markdown(meta: dict, lines: list[dict], top: int = 12, traced: str = CHUNK_TRACED) -> str:
     """``traced``: what ``meta['iterations']`` counts, as the header line says it."""
     out = [f"{meta['device']}, jax {meta['jax']}, {meta['date']}, {meta['config']}, {meta['rows']} rows, "
            f"{meta['iterations']} {traced}, "
@@ -143,15 +145,13 @@ def markdown(meta: dict, lines: list[dict], top: int = 12,
         if not ln["plane"].startswith("/device"):
             continue
         shown = ln["top"][:top]
-        if any("source" in t for t in shown):  # the HLO says where each kernel comes from
-            out += ["", f"**{ln['plane']} / {ln['line']}**: largest by summed time", "",
-                    "| name | count | sum ms | mean us | from (HLO op_name) |", "|---|---|---|---|---|"]
-            out += [f"| `{t['name'][:90]}` | {t['count']:,} | {t['sum_ms']} | {t['mean_us']} | "
-                    f"{'`' + t['source'][:120] + '`' if t.get('source') else '-'} |" for t in shown]
-            continue
+        sourced = any("source" in t for t in shown)  # the HLO says where each kernel comes from
         out += ["", f"**{ln['plane']} / {ln['line']}**: largest by summed time", "",
-                "| name | count | sum ms | mean us |", "|---|---|---|---|"]
-        out += [f"| `{t['name'][:90]}` | {t['count']:,} | {t['sum_ms']} | {t['mean_us']} |" for t in shown]
+                "| name | count | sum ms | mean us |" + (" from (HLO op_name) |" if sourced else ""),
+                "|---|---|---|---|" + ("---|" if sourced else "")]
+        for t in shown:
+            source = (f" `{t['source'][:120]}` |" if t.get("source") else " - |") if sourced else ""
+            out.append(f"| `{t['name'][:90]}` | {t['count']:,} | {t['sum_ms']} | {t['mean_us']} |{source}")
     return "\n".join(out) + "\n"
 
 
@@ -167,7 +167,7 @@ def annotate_folder(folder: Path) -> int:
     prof = json.loads((folder / "profile.json").read_text())
     prof["lines"] = annotate(prof["lines"], sources)
     (folder / "profile.json").write_text(json.dumps(prof, indent=1))
-    traced = prof["meta"].get("traced", "training iterations in the traced chunk (plus its evaluation)")
+    traced = prof["meta"].get("traced", CHUNK_TRACED)
     (folder / "profile.md").write_text(markdown(prof["meta"], prof["lines"], traced=traced))
     print((folder / "profile.md").read_text())
     return 0
@@ -227,7 +227,7 @@ def main(argv=None) -> int:
     meta = dict(device=f"{dev.platform}:{dev.device_kind}", jax=jax.__version__, date=time.strftime("%Y-%m-%d"),
                 config=Path(a.config).name, rows=rows, env_steps_per_row=spc, iterations=iterations,
                 compile_s=round(compile_s, 1), chunk_s=traced_s, untraced_chunk_s=untraced_s,
-                traced="training iterations in the traced chunk (plus its evaluation)",
+                traced=CHUNK_TRACED,
                 command="profile_program.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     (out / "profile.json").write_text(json.dumps(dict(meta=meta, lines=lines), indent=1))
     md = markdown(meta, lines, traced=meta["traced"])
