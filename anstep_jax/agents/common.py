@@ -322,3 +322,37 @@ def linear_schedule(start: float, end: float, duration: float) -> Callable[[jax.
         return start + frac * (end - start)
 
     return f
+
+
+# ------------------------------------------------------------------ epsilon-greedy (DQN, tabular)
+def epsilon_greedy_probs(q: jax.Array, epsilon: jax.Array | float) -> jax.Array:
+    """Action probabilities of epsilon-greedy over ``q`` [..., A] (ties: first argmax)."""
+    num_actions = q.shape[-1]
+    greedy = jax.nn.one_hot(jnp.argmax(q, axis=-1), num_actions)
+    return (1.0 - epsilon) * greedy + epsilon / num_actions
+
+
+def epsilon_greedy_act(k_action: jax.Array, k_explore: jax.Array, q: jax.Array,
+                       epsilon: jax.Array | float) -> tuple[jax.Array, jax.Array]:
+    """One epsilon-greedy action per row of ``q`` [num_envs, A] and its behaviour
+    log-probability ``log mu(a|s)`` (stored for Retrace's ``c = lambda min(1, pi/mu)``).
+    ``k_action`` draws the random action, ``k_explore`` whether to take it."""
+    num_envs, num_actions = q.shape
+    random_action = jax.random.randint(k_action, (num_envs,), 0, num_actions)
+    explore = jax.random.uniform(k_explore, (num_envs,)) < epsilon
+    action = jnp.where(explore, random_action, jnp.argmax(q, axis=-1)).astype(jnp.int32)
+    probs = epsilon_greedy_probs(q, epsilon)
+    log_mu = jnp.log(jnp.take_along_axis(probs, action[:, None], axis=-1)[:, 0])
+    return action, log_mu
+
+
+# The per-update metrics the discrete agents (DQN, tabular) return (zeros before learning starts).
+DISCRETE_UPDATE_METRICS = ("loss", "q_mean", "n_effective", "policy_age", "trace_reach")
+
+
+def discrete_update_metrics(loss, q, win: buffer_lib.Window, trace_reach) -> dict:
+    """The batch means of one update: loss, Q of the sampled pairs, the effective n and policy
+    age of the sampled windows (Eq. 7's inputs and output), Retrace's trace reach (1 otherwise)."""
+    return dict(loss=loss, q_mean=jnp.mean(q), n_effective=jnp.mean(win.n.astype(jnp.float32)),
+                policy_age=jnp.mean(win.policy_age.astype(jnp.float32)),
+                trace_reach=jnp.mean(trace_reach))

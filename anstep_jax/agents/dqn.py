@@ -25,12 +25,16 @@ from anstep_jax import envs as envs_lib
 from anstep_jax import networks
 from anstep_jax.agents.common import (
     COMPACT_REPLAY_HELP,
+    DISCRETE_UPDATE_METRICS,
     LEARN_GATES,
     RESET_EVERY_HELP,
     TargetParams,
     Trainer,
     chunk_metrics,
     discrete_retrace,
+    discrete_update_metrics,
+    epsilon_greedy_act,
+    epsilon_greedy_probs,
     learn_if,
     linear_schedule,
     n_distribution,
@@ -121,13 +125,6 @@ class DQNState:
     episode_return: jax.Array  # [num_envs] running return of the current episodes
 
 
-def epsilon_greedy_probs(q: jax.Array, epsilon: jax.Array | float) -> jax.Array:
-    """Action probabilities of epsilon-greedy over ``q`` [..., A] (ties: first argmax)."""
-    num_actions = q.shape[-1]
-    greedy = jax.nn.one_hot(jnp.argmax(q, axis=-1), num_actions)
-    return (1.0 - epsilon) * greedy + epsilon / num_actions
-
-
 def first_episode_return(ret, alive, st):
     """Add one env step's reward to the return of each env's first episode: ``(ret, alive)``
     after ``st`` (an ``EnvStep``); ``alive`` drops to 0 once that episode has ended."""
@@ -200,7 +197,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
     env = envs_lib.make_env(config.env, reset_pool=config.reset_every > 0)
     q_net = networks.make_q_network(env, config.network, config.conv_impl)
     window = int(window or config.window)
-    num_envs, num_actions = config.num_envs, env.num_actions
+    num_envs = config.num_envs
     per_lane = config.buffer_size // num_envs
     iters_per_chunk = config.iters_per_eval
     learning_start_iter = config.learning_starts // num_envs
@@ -270,26 +267,16 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
         params = optax.apply_updates(state.params, updates)
         state = state.replace(params=params, opt_state=opt_state,
                               update_count=state.update_count + 1)
-        metrics = dict(loss=loss, q_mean=jnp.mean(q), n_effective=jnp.mean(win.n.astype(jnp.float32)),
-                       policy_age=jnp.mean(win.policy_age.astype(jnp.float32)),
-                       trace_reach=jnp.mean(trace_reach))
-        return state, metrics
+        return state, discrete_update_metrics(loss, q, win, trace_reach)
 
-    zero_update_metrics = dict(loss=jnp.float32(0), q_mean=jnp.float32(0),
-                               n_effective=jnp.float32(0), policy_age=jnp.float32(0),
-                               trace_reach=jnp.float32(0))
+    zero_update_metrics = {k: jnp.float32(0) for k in DISCRETE_UPDATE_METRICS}
 
     # ------------------------------------------------------------------------------ one iteration
     def iteration(state: DQNState, variant: TargetParams, it):
         key, k_act, k_explore, k_env, k_upd = jax.random.split(state.key, 5)
         eps = epsilon_at(it * num_envs)
         q = q_values(state.params, state.obs)
-        probs = epsilon_greedy_probs(q, eps)
-        greedy = jnp.argmax(q, axis=-1)
-        random_action = jax.random.randint(k_act, (num_envs,), 0, num_actions)
-        explore = jax.random.uniform(k_explore, (num_envs,)) < eps
-        action = jnp.where(explore, random_action, greedy).astype(jnp.int32)
-        log_mu = jnp.log(jnp.take_along_axis(probs, action[:, None], axis=-1)[:, 0])
+        action, log_mu = epsilon_greedy_act(k_act, k_explore, q, eps)
         env_state, st = jax.vmap(env.step)(jax.random.split(k_env, num_envs), state.env_state, action)
         transition = dict(
             obs=state.obs.astype(storage), next_obs=st.final_obs.astype(storage), action=action,
@@ -330,9 +317,7 @@ def make_trainer(config: DQNConfig, window: int | None = None) -> Trainer:
         def greedy_policy(k, obs):
             k1, k2 = jax.random.split(k)
             q = q_values(state.params, obs)
-            rand = jax.random.randint(k1, obs.shape[:1], 0, num_actions)
-            explore = jax.random.uniform(k2, obs.shape[:1]) < config.eval_epsilon
-            return jnp.where(explore, rand, jnp.argmax(q, axis=-1)).astype(jnp.int32)
+            return epsilon_greedy_act(k1, k2, q, config.eval_epsilon)[0]
 
         eval_return = evaluate_discrete(env, greedy_policy, k_eval, config.eval_episodes,
                                         env.max_episode_steps)

@@ -36,10 +36,14 @@ from flax import struct
 
 from anstep_jax import buffer as buffer_lib
 from anstep_jax.agents.common import (
+    DISCRETE_UPDATE_METRICS,
     TargetParams,
     Trainer,
     chunk_metrics,
     discrete_retrace,
+    discrete_update_metrics,
+    epsilon_greedy_act,
+    epsilon_greedy_probs,
     learn_if,
     linear_schedule,
     n_distribution,
@@ -130,13 +134,6 @@ def state_index(obs: jax.Array, angle_bins: int, velocity_bins: int) -> jax.Arra
     a = jnp.clip(a, 0, angle_bins - 1)
     v = jnp.clip(v, 0, velocity_bins - 1)
     return a * velocity_bins + v
-
-
-def epsilon_greedy_probs(q: jax.Array, epsilon) -> jax.Array:
-    """Action probabilities of epsilon-greedy over ``q`` [..., A] (ties: first argmax)."""
-    num_actions = q.shape[-1]
-    greedy = jax.nn.one_hot(jnp.argmax(q, axis=-1), num_actions)
-    return (1.0 - epsilon) * greedy + epsilon / num_actions
 
 
 def table_update(q: jax.Array, s: jax.Array, a: jax.Array, g: jax.Array, alpha) -> jax.Array:
@@ -275,26 +272,16 @@ def make_trainer(config: TabularConfig, window: int | None = None) -> Trainer:
         q_before = state.q[s0, a0]
         q = table_update(state.q, s0, a0, g, config.alpha)
         state = state.replace(q=q, update_count=state.update_count + 1)
-        metrics = dict(loss=jnp.mean(0.5 * (g - q_before) ** 2), q_mean=jnp.mean(q_before),
-                       n_effective=jnp.mean(win.n.astype(jnp.float32)),
-                       policy_age=jnp.mean(win.policy_age.astype(jnp.float32)),
-                       trace_reach=jnp.mean(trace_reach))
-        return state, metrics
+        loss = jnp.mean(0.5 * (g - q_before) ** 2)
+        return state, discrete_update_metrics(loss, q_before, win, trace_reach)
 
-    zero_update_metrics = dict(loss=jnp.float32(0), q_mean=jnp.float32(0),
-                               n_effective=jnp.float32(0), policy_age=jnp.float32(0),
-                               trace_reach=jnp.float32(0))
+    zero_update_metrics = {k: jnp.float32(0) for k in DISCRETE_UPDATE_METRICS}
 
     def iteration(state: TabularState, variant: TargetParams, it):
         key, k_act, k_explore, k_env, k_upd = jax.random.split(state.key, 5)
         eps = epsilon_at(it * num_envs)
         qs = table.q_values(state.q, state.obs)
-        probs = epsilon_greedy_probs(qs, eps)
-        greedy = jnp.argmax(qs, axis=-1)
-        random_action = jax.random.randint(k_act, (num_envs,), 0, num_actions)
-        explore = jax.random.uniform(k_explore, (num_envs,)) < eps
-        action = jnp.where(explore, random_action, greedy).astype(jnp.int32)
-        log_mu = jnp.log(jnp.take_along_axis(probs, action[:, None], axis=-1)[:, 0])
+        action, log_mu = epsilon_greedy_act(k_act, k_explore, qs, eps)
         new_state, new_obs, final_obs, nxt, reward, truncated = jax.vmap(env_step)(
             jax.random.split(k_env, num_envs), state.env_state, action)
         transition = dict(
@@ -325,9 +312,7 @@ def make_trainer(config: TabularConfig, window: int | None = None) -> Trainer:
             obs, st, ret = carry
             k1, k2, k3 = jax.random.split(k, 3)
             qs = table.q_values(q, obs)
-            rand = jax.random.randint(k1, obs.shape[:1], 0, num_actions)
-            explore = jax.random.uniform(k2, obs.shape[:1]) < config.eval_epsilon
-            a = jnp.where(explore, rand, jnp.argmax(qs, axis=-1))
+            a = epsilon_greedy_act(k1, k2, qs, config.eval_epsilon)[0]
             obs, st, r, _, _ = jax.vmap(lambda kk, s, u: env.step_env(kk, s, u, params))(
                 jax.random.split(k3, obs.shape[0]), st, table.torque(a))
             return (obs, st, ret + r), None
