@@ -176,7 +176,7 @@ def _check_runs(dirs):
             raise ConfigError(f"{d} is not a run directory (no metrics.csv)")
 
 
-def _agent_main(name: str, args) -> int:
+def _agent_main(name: str, args, argv: list[str]) -> int:
     from anstep_jax import run as run_lib
 
     _, cls_name, _ = AGENTS[name]
@@ -184,7 +184,7 @@ def _agent_main(name: str, args) -> int:
     config = config_from_args(getattr(mod, cls_name), args)
     if not config.out:
         raise ConfigError("--out DIR is required (where config, metrics, checkpoints go)")
-    summary = run_lib.run(name, config, mod.make_trainer)
+    summary = run_lib.run(name, config, mod.make_trainer, command=run_lib.rerun_command(["anstep"], argv))
     _print_final(summary)
     return 0
 
@@ -240,7 +240,7 @@ def main(argv=None) -> int:
         if getattr(args, "_agent", None):
             with contextlib.suppress(ValueError):  # not in the main thread (tests): no handler
                 signal.signal(signal.SIGTERM, _sigterm)
-            return _agent_main(args._agent, args)
+            return _agent_main(args._agent, args, argv)
         if args.command == "demo":
             return _demo_main(args)
         if args.command == "plot":

@@ -627,6 +627,20 @@ class Progress:
                     self.stream.flush()
 
 
+def rerun_command(prefix: list[str], argv: list[str]) -> list[str]:
+    """``prefix + argv`` without the options that say where a run goes rather than what it is
+    (``--out DIR``, ``--resume``, ``--overwrite``): the command that reruns it, for config.json."""
+    kept, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--out":
+            skip = True
+        elif not (a.startswith("--out=") or a in ("--resume", "--overwrite")):
+            kept.append(str(a))
+    return [*prefix, *kept]
+
+
 def default_variants(trainer: Trainer, config) -> list[Variant]:
     label = {"nstep": f"n={config.n}", "adaptive": f"adaptive(n_max={config.n_max},d={config.decay:g})",
              "retrace": f"retrace(T={config.trace_length})"}[config.target]
@@ -736,8 +750,13 @@ def run(
     log=None,
     progress_stream=None,
     progress_live: bool | None = None,
+    command: list[str] | None = None,
 ) -> dict[str, Any]:
     """Train ``config.seeds`` seeds of every variant in one vmapped program; return the summary.
+
+    ``command`` (the argv that started the run, e.g. ``["experiments/sweep.py", FILE, "--set",
+    ...]``) is recorded in config.json as provenance, beside the resolved config; resuming does
+    not compare it.
 
     Raises ConfigError (before compiling or writing anything) for bad input, NonFiniteError when
     training produces NaN/inf (summary.json says so; the last good checkpoint is kept), and lets
@@ -765,6 +784,8 @@ def run(
         steps_per_chunk=trainer.steps_per_chunk,
         versions=library_versions(),
     )
+    if command is not None:
+        resolved["command"] = [str(a) for a in command]
     resumes, previous = [], {}
     if config.resume:
         old = _check_resume(out, config, resolved)

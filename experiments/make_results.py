@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 from pathlib import Path
 
 import numpy as np
@@ -82,7 +83,8 @@ def task_programs(task_dir: Path) -> list[dict]:
                              wall_s=summary.get("wall_s"), sps=summary.get("sps"),
                              device=config.get("versions", {}).get("devices"), status=summary.get("status"),
                              evals=(summary.get("evaluations_done"), summary.get("evaluations_total")),
-                             planned_steps=config.get("config", {}).get("steps")))
+                             planned_steps=config.get("config", {}).get("steps"),
+                             command=config.get("command")))
     return programs
 
 
@@ -193,6 +195,8 @@ def suite_section(suite_dir: Path) -> str:
             elif p["device"]:
                 lines.append(f"\n{names}: one program ({p['device']}); no summary.json (the process "
                              "was killed before writing it), so no wall time")
+            if p["command"]:  # recorded by runs since session 35 (config.json "command")
+                lines.append(f"\nRerun it: `{shlex.join(p['command'])} --out DIR`")
             planned = p["planned_steps"]
             short = planned is not None and p["env_steps"] < planned
             if p["status"] not in (None, "complete") or short:

@@ -85,6 +85,7 @@ def main(argv=None) -> int:
     ap.add_argument("--overwrite", action="store_true")
     ap.add_argument("--check", action="store_true",
                     help="check the file, options and --out as a run does, then exit: nothing built, compiled or written")
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     try:
         spec = load_file(args.spec, what="the experiment file")
@@ -103,7 +104,8 @@ def main(argv=None) -> int:
             print(f"sweep: {args.spec} valid: {agent}, {len(variants)} variant{'s' * (len(variants) != 1)} x {base.seeds} seeds "
                   f"= {len(variants) * base.seeds} rows, {base.steps:,} steps each, --out {args.out}")
             return 0
-        summary = run_lib.run(agent, base, mod.make_trainer, variants=variants, window=window)
+        summary = run_lib.run(agent, base, mod.make_trainer, variants=variants, window=window,
+                              command=run_lib.rerun_command(["python", "experiments/sweep.py"], argv))
     except ConfigError as e:
         print(f"sweep: error: {e}", file=sys.stderr)
         return 2

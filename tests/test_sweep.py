@@ -478,3 +478,29 @@ def test_sweep_nonfinite_is_one_line_and_exit_3(tmp_path, capsys):
     assert rc == 3
     assert len(err) == 1 and err[0].startswith("sweep: error: non-finite")
     assert json.loads((out / "summary.json").read_text())["status"] == "nonfinite"
+
+
+def test_rerun_command_drops_where_a_run_goes_and_keeps_what_it_is():
+    argv = ["experiments/configs/sac_ant.yaml", "--out", "runs/x", "--set", "steps=256000", "--resume",
+            "--only", "n=1,n=2", "--out=runs/y", "--overwrite"]
+    assert run_lib.rerun_command(["python", "experiments/sweep.py"], argv) == [
+        "python", "experiments/sweep.py", "experiments/configs/sac_ant.yaml", "--set", "steps=256000",
+        "--only", "n=1,n=2"]
+
+
+def test_a_sweep_records_the_command_that_reruns_it_and_make_results_prints_it(tmp_path):
+    """config.json's ``command`` is the sweep's own command line without --out/--resume; it passes
+    ``sweep.py --check`` as written, and make_results prints it under the task's table."""
+    cfg = "experiments/configs/cartpole.yaml"
+    args = ["--steps", "2000", "--seeds", "1", "--only", "n=1", "--set", "eval_every=1000",
+            "--set", "learning_starts=500", "--set", "buffer_size=1000", "--set", "checkpoint_every=0"]
+    out = tmp_path / "runs" / "cp"
+    assert sweep.main([cfg, "--out", str(out), *args]) == 0
+    command = json.loads((out / "config.json").read_text())["command"]
+    assert command == ["python", "experiments/sweep.py", cfg, *args]
+    assert sweep.main([*command[2:], "--out", str(tmp_path / "again"), "--check"]) == 0
+    results = tmp_path / "results"
+    assert collect.main([str(out), "dqn", "cartpole", "--results", str(results)]) == 0
+    doc = tmp_path / "results.md"
+    assert make_results.main(["--results", str(results), "--doc", str(doc)]) == 0
+    assert f"Rerun it: `python experiments/sweep.py {cfg} --steps 2000 --seeds 1 --only n=1 --set eval_every=1000" in doc.read_text()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import jax
@@ -9,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from anstep_jax import cli
 from anstep_jax.agents import tabular
 from anstep_jax.agents.common import TargetParams
 from anstep_jax.config import ConfigError
@@ -164,3 +166,12 @@ def test_a_run_that_cannot_learn_is_warned_about():
     assert warning(sac.make_trainer, sac.SACConfig(**pendulum)) is not None
     assert warning(sac.make_trainer, sac.SACConfig(**{**pendulum, "learning_starts": 1_996})) is None
     assert warning(tabular.make_trainer, tabular.TabularConfig(**{**SMALL, "learning_starts": 1_999})) is None
+
+
+def test_a_cli_run_records_the_command_that_reruns_it(tmp_path):
+    """config.json's ``command``: ``anstep`` and the argv, less --out and --overwrite."""
+    argv = ["tabular", "--steps", "2000", "--eval-every", "1000", "--seeds", "1", "--out", str(tmp_path / "t"),
+            "--overwrite"]
+    assert cli.main(argv) == 0
+    command = json.loads((tmp_path / "t" / "config.json").read_text())["command"]
+    assert command == ["anstep", "tabular", "--steps", "2000", "--eval-every", "1000", "--seeds", "1"]
