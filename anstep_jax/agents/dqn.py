@@ -72,7 +72,8 @@ class DQNConfig(RunConfig):
     conv_impl: str = _f("xla", "how the conv network's 3x3 conv runs: xla (lax.conv), matmul (its "
                         "patches times the kernel, a batched matmul under vmap over seeds; same "
                         "parameters and outputs) or matmul_narrow (matmul with MinAtar's boolean "
-                        "planes' patches kept in uint8 until the matmul reads them; same outputs)",
+                        "planes' patches kept in uint8 until the matmul reads them; same outputs, no faster on an "
+                        "H200: docs/dqn.md)",
                         choices=("xla", "matmul", "matmul_narrow"))
     double: bool = _f(True, "double DQN bootstrap (online argmax, target value)")
     huber: bool = _f(False, "Huber loss instead of squared error (Huber diverged on CartPole here: docs/dqn.md)")
