@@ -637,7 +637,7 @@ def rerun_command(prefix: list[str], argv: list[str]) -> list[str]:
         elif a == "--out":
             skip = True
         elif not (a.startswith("--out=") or a in ("--resume", "--overwrite")):
-            kept.append(str(a))
+            kept.append(a)
     return [*prefix, *kept]
 
 
@@ -754,8 +754,8 @@ def run(
 ) -> dict[str, Any]:
     """Train ``config.seeds`` seeds of every variant in one vmapped program; return the summary.
 
-    ``command`` (the argv that started the run, e.g. ``["experiments/sweep.py", FILE, "--set",
-    ...]``) is recorded in config.json as provenance, beside the resolved config; resuming does
+    ``command`` (the command line that reruns the run, e.g. ``["python", "experiments/sweep.py",
+    FILE, "--set", ...]``, from :func:`rerun_command`) is recorded in config.json as provenance, beside the resolved config; resuming does
     not compare it.
 
     Raises ConfigError (before compiling or writing anything) for bad input, NonFiniteError when
