@@ -19,8 +19,10 @@ same for run directories).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +30,12 @@ import numpy as np
 from anstep_jax import plotting
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+import sweep  # noqa: E402
+
+from anstep_jax.config import ConfigError, load_file  # noqa: E402
+
+CONFIGS = ROOT / "experiments" / "configs"
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 
@@ -84,8 +92,58 @@ def task_programs(task_dir: Path) -> list[dict]:
                              device=config.get("versions", {}).get("devices"), status=summary.get("status"),
                              evals=(summary.get("evaluations_done"), summary.get("evaluations_total")),
                              planned_steps=config.get("config", {}).get("steps"),
-                             command=config.get("command")))
+                             command=config.get("command"),
+                             matched=None if config.get("command") or not config else matched_command(config)))
     return programs
+
+
+RUN_ONLY = {"out", "resume", "overwrite"}  # where a run goes, not what it is
+
+
+@functools.cache
+def _experiment_files() -> tuple:
+    return tuple((path, load_file(path)) for path in sorted(CONFIGS.glob("*.yaml")))
+
+
+def _variant_key(variants) -> list[tuple]:
+    return [(v["label"], int(v["n_max"]), round(float(v["decay"]), 6)) for v in variants]
+
+
+def matched_command(record: dict) -> list[str] | None:
+    """For a run whose config.json predates the recorded ``command`` (session 35): the
+    ``experiments/configs`` file and options that rebuild exactly its config, variants and window
+    today, or None. A file qualifies when it has the run's agent, env and every variant label;
+    ``--only`` picks the run's variants and ``--set`` each field whose value differs from the
+    file's. The command is kept only if building it gives back the run's every recorded field
+    (fields added to the code since are at today's defaults) and its variants (n_max, decay)."""
+    cfg = record.get("config") or {}
+    labels = [v["label"] for v in record.get("variants") or []]
+    if not labels:
+        return None
+    for path, spec in _experiment_files():
+        have = [str(v.get("label", "")) for v in spec.get("variants") or []]
+        if (spec.get("agent") != record.get("agent") or spec.get("config", {}).get("env") != cfg.get("env")
+                or not set(labels) <= set(have)):
+            continue
+        if labels != have:
+            spec = sweep.select_variants(spec, labels)
+        try:
+            today = sweep.build(spec, {"out": "-"})[2].to_dict()
+            sets = {k: v for k, v in cfg.items() if k not in RUN_ONLY and k in today and today[k] != v}
+            _, _, base, variants, window = sweep.build(spec, {**sets, "out": "-"})
+        except (ConfigError, TypeError, ValueError):
+            continue
+        rebuilt = base.to_dict()
+        same = all(rebuilt.get(k) == v for k, v in cfg.items() if k not in RUN_ONLY and k in rebuilt)
+        run_variants = [dict(label=v.label, n_max=v.params.n_max, decay=v.params.decay) for v in variants]
+        if same and window == record.get("window") and _variant_key(run_variants) == _variant_key(record["variants"]):
+            cmd = ["python", "experiments/sweep.py", str(path.relative_to(ROOT))]
+            if labels != have:
+                cmd += ["--only", ",".join(labels)]
+            for k, v in sets.items():
+                cmd += ["--set", f"{k}={json.dumps(v)}"]
+            return cmd
+    return None
 
 
 def seed_span(seeds: list[int]) -> str:
@@ -197,6 +255,9 @@ def suite_section(suite_dir: Path) -> str:
                              "was killed before writing it), so no wall time")
             if p["command"]:  # recorded by runs since session 35 (config.json "command")
                 lines.append(f"\nRerun it: `{shlex.join(p['command'])} --out DIR`")
+            elif p["matched"]:  # an older run: the file and options that rebuild its config today
+                lines.append(f"\nRerun it: `{shlex.join(p['matched'])} --out DIR` (an older run: "
+                             "the command was not recorded; this one rebuilds its config and variants)")
             planned = p["planned_steps"]
             short = planned is not None and p["env_steps"] < planned
             if p["status"] not in (None, "complete") or short:

@@ -504,3 +504,21 @@ def test_a_sweep_records_the_command_that_reruns_it_and_make_results_prints_it(t
     doc = tmp_path / "results.md"
     assert make_results.main(["--results", str(results), "--doc", str(doc)]) == 0
     assert f"Rerun it: `python experiments/sweep.py {cfg} --steps 2000 --seeds 1 --only n=1 --set eval_every=1000" in doc.read_text()
+
+
+def test_make_results_finds_the_command_of_a_run_that_did_not_record_one():
+    """An older run's config.json (no ``command``): make_results names the experiments file and
+    the --only/--set options that rebuild its config, variants and window, and nothing for a run
+    that no file rebuilds (a field no option reproduces)."""
+    spec = load_file(ROOT / "experiments" / "configs" / "acrobot.yaml")
+    spec = sweep.select_variants(spec, ["adaptive", "n=1"])
+    _, _, base, variants, window = sweep.build(spec, {"out": "-", "steps": 123456, "seed": 9})
+    record = dict(agent="dqn", config={**base.to_dict(), "out": "runs/old"}, window=window,
+                  variants=[dict(label=v.label, n_max=int(v.params.n_max), decay=float(v.params.decay))
+                            for v in variants])
+    assert make_results.matched_command(record) == [
+        "python", "experiments/sweep.py", "experiments/configs/acrobot.yaml", "--only", "adaptive,n=1",
+        "--set", "seed=9", "--set", "steps=123456"]
+    assert make_results.matched_command({**record, "window": window + 1}) is None
+    renamed = [dict(v, label="other") if v["label"] == "n=1" else v for v in record["variants"]]
+    assert make_results.matched_command({**record, "variants": renamed}) is None
