@@ -256,8 +256,7 @@ def suite_section(suite_dir: Path) -> str:
             if p["command"]:  # recorded by runs since session 35 (config.json "command")
                 lines.append(f"\nRerun it: `{shlex.join(p['command'])} --out DIR`")
             elif p["matched"]:  # an older run: the file and options that rebuild its config today
-                lines.append(f"\nRerun it: `{shlex.join(p['matched'])} --out DIR` (an older run: "
-                             "the command was not recorded; this one rebuilds its config and variants)")
+                lines.append(f"\nRerun it: `{shlex.join(p['matched'])} --out DIR` (matched to the run's config)")
             planned = p["planned_steps"]
             short = planned is not None and p["env_steps"] < planned
             if p["status"] not in (None, "complete") or short:
