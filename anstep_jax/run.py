@@ -641,6 +641,11 @@ def rerun_command(prefix: list[str], argv: list[str]) -> list[str]:
     return [*prefix, *kept]
 
 
+def variant_records(variants: list[Variant]) -> list[dict]:
+    """The variants as config.json records them: label, n_max and decay (Eq. 7's parameters)."""
+    return [dict(label=v.label, n_max=int(v.params.n_max), decay=float(v.params.decay)) for v in variants]
+
+
 def default_variants(trainer: Trainer, config) -> list[Variant]:
     label = {"nstep": f"n={config.n}", "adaptive": f"adaptive(n_max={config.n_max},d={config.decay:g})",
              "retrace": f"retrace(T={config.trace_length})"}[config.target]
@@ -777,8 +782,7 @@ def run(
     resolved = dict(
         agent=agent_name,
         config=config.to_dict(),
-        variants=[dict(label=v.label, n_max=int(v.params.n_max), decay=float(v.params.decay))
-                  for v in variants],
+        variants=variant_records(variants),
         window=trainer.window,
         num_chunks=trainer.num_chunks,
         steps_per_chunk=trainer.steps_per_chunk,

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from anstep_jax import plotting
+from anstep_jax import run as run_lib
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -105,8 +106,9 @@ def _experiment_files() -> tuple:
     return tuple((path, load_file(path)) for path in sorted(CONFIGS.glob("*.yaml")))
 
 
-def _variant_key(variants) -> list[tuple]:
-    return [(v["label"], int(v["n_max"]), round(float(v["decay"]), 6)) for v in variants]
+def _variant_key(records) -> list[tuple]:
+    # config.json writes an infinite decay (fixed n) as a string: float() reads it back.
+    return [(v["label"], int(v["n_max"]), round(float(v["decay"]), 6)) for v in records]
 
 
 def matched_command(record: dict) -> list[str] | None:
@@ -135,8 +137,8 @@ def matched_command(record: dict) -> list[str] | None:
             continue
         rebuilt = base.to_dict()
         same = all(rebuilt.get(k) == v for k, v in cfg.items() if k not in RUN_ONLY and k in rebuilt)
-        run_variants = [dict(label=v.label, n_max=v.params.n_max, decay=v.params.decay) for v in variants]
-        if same and window == record.get("window") and _variant_key(run_variants) == _variant_key(record["variants"]):
+        if (same and window == record.get("window")
+                and _variant_key(run_lib.variant_records(variants)) == _variant_key(record["variants"])):
             cmd = ["python", "experiments/sweep.py", str(path.relative_to(ROOT))]
             if labels != have:
                 cmd += ["--only", ",".join(labels)]

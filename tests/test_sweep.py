@@ -514,8 +514,7 @@ def test_make_results_finds_the_command_of_a_run_that_did_not_record_one():
     spec = sweep.select_variants(spec, ["adaptive", "n=1"])
     _, _, base, variants, window = sweep.build(spec, {"out": "-", "steps": 123456, "seed": 9})
     record = dict(agent="dqn", config={**base.to_dict(), "out": "runs/old"}, window=window,
-                  variants=[dict(label=v.label, n_max=int(v.params.n_max), decay=float(v.params.decay))
-                            for v in variants])
+                  variants=run_lib.variant_records(variants))
     assert make_results.matched_command(record) == [
         "python", "experiments/sweep.py", "experiments/configs/acrobot.yaml", "--only", "adaptive,n=1",
         "--set", "seed=9", "--set", "steps=123456"]
