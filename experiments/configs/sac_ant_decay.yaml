@@ -3,11 +3,16 @@
 # n(p) = round(n_max * exp(-ln(n_max) * min(1, p / d))) reaches 1 at age d. At brax's update-to-data
 # ratio (0.5 updates per env step) 256k steps are ~128k updates, so with d = 1e5 nearly every sample
 # keeps n > 1 for the whole run (mean effective n 13.7, then 8.9). This cell asks whether a shorter
-# d closes the gap to n = 1, as the long-n-early explanation predicts: 8 seeds x d in {6.25k, 25k,
-# 50k} updates (n_max 32), one program. 50k updates is the paper's d counted in env steps.
+# d closes the gap to n = 1, as the long-n-early explanation predicts: 8 seeds x {adaptive at the
+# suite's d = 1e5, d = 6.25k, 25k, 50k updates (n_max 32), n = 1, n = 2}, 48 rows in one program.
+# 50k updates is the paper's d counted in env steps. The suite's setting and the two best fixed n
+# ride along (a simulator step costs about the same for 24 rows as for 48), so the cell carries its
+# own baselines: make_results' paired table (adaptive, d = 1e5, minus each) reads the d grid
+# against them seed by seed, and they repeat sac_ant.yaml's rows on the same keys (GPU runs are
+# not bit-identical, so the repeat also shows the run-to-run spread).
 # The replay holds 262,144 transitions, which 256k steps never wrap: it trains bit for bit as the
 # 1M replay (tests/test_sac.py::test_replay_sized_to_the_budget_trains_as_a_larger_one), on the same
-# seeds' keys as sac_ant.yaml, so its rows pair by seed with that cell's.
+# seeds' keys as sac_ant.yaml, so its rows pair by seed with that cell's too.
 # Regenerate: python experiments/sweep.py experiments/configs/sac_ant_decay.yaml --out runs/sac/ant_decay
 #   then: python experiments/collect.py runs/sac/ant_decay sac_decay ant
 # brax's SAC configuration (128 envs, batch 512, 64 updates per iteration, lr 6e-4, normalised obs).
@@ -27,6 +32,9 @@ config:
   eval_episodes: 16
   checkpoint_every: 2
 variants:
+  - {label: adaptive, target: adaptive, n_max: 32, decay: 100000, decay_unit: updates}
   - {label: adaptive d=6.25k, target: adaptive, n_max: 32, decay: 6250, decay_unit: updates}
   - {label: adaptive d=25k, target: adaptive, n_max: 32, decay: 25000, decay_unit: updates}
   - {label: adaptive d=50k, target: adaptive, n_max: 32, decay: 50000, decay_unit: updates}
+  - {label: n=1, target: nstep, n: 1}
+  - {label: n=2, target: nstep, n: 2}
