@@ -9,7 +9,9 @@ its own, and more seeds of a cell run later are another) keeps each in a subdire
 IQM, 95% bootstrap interval over seeds), area under the curve (mean return over the evaluation
 points), wall time and env steps/s.  Per suite: IQM of min-max normalised scores across tasks and
 the probability that adaptive beats the best fixed n (a seed of adaptive against a seed of the
-fixed n that is best on that task, averaged over tasks; Agarwal et al. 2021), each with a 95%
+fixed n that is best on that task, averaged over tasks; Agarwal et al. 2021) and, where a suite
+has two or more tasks and other variants, that it beats each of them (no variant picked after the
+fact), each with a 95%
 stratified bootstrap interval (seeds resampled within each task). Where a task has a
 variant named ``adaptive``: its difference from every other variant seed by seed (area under the
 curve and final return, mean +- SE, seeds ahead; ``anstep compare --paired adaptive`` prints the
@@ -167,7 +169,7 @@ def pooled_iqm(groups) -> float:
 
 
 def mean_probability_of_improvement(pairs) -> float:
-    """P(adaptive > best fixed n) averaged over tasks (``pairs``: (adaptive, best) per task)."""
+    """P(adaptive > another variant) averaged over tasks (``pairs``: (adaptive, other) per task)."""
     return float(np.mean([probability_of_improvement(a, b) for a, b in pairs]))
 
 
@@ -187,9 +189,21 @@ def finals_at(curves: dict, step: int) -> dict:
             for variant, seeds in plotting.curves_until(curves, step).items()}
 
 
+def improvement_over_each(finals_by_task: dict) -> dict:
+    """``{(adaptive variant, other variant): [(adaptive's finals, other's finals) per task]}`` over
+    the tasks that have both: P(adaptive > each other variant), none chosen after the fact."""
+    pairs = {}
+    for finals in finals_by_task.values():
+        for a in (v for v in finals if v.startswith("adaptive")):
+            for other in (v for v in finals if not v.startswith("adaptive")):
+                pairs.setdefault((a, other), []).append((finals[a], finals[other]))
+    return pairs
+
+
 def aggregate_section(finals_by_task: dict, heading: str) -> list[str]:
     """IQM of min-max normalised returns across tasks (each task normalised by the min and max of
-    all its variants' seeds) and P(adaptive > the task's best fixed n), with 95% stratified
+    all its variants' seeds), P(adaptive > the task's best fixed n) and, over two or more tasks,
+    P(adaptive > each other variant) averaged over the tasks that have both, with 95% stratified
     bootstrap intervals (seeds resampled within each task; Agarwal et al. 2021)."""
     normalised, pois = {}, []
     for task, finals in finals_by_task.items():
@@ -225,6 +239,19 @@ def aggregate_section(finals_by_task: dict, heading: str) -> list[str]:
             lo, hi = plotting.stratified_bootstrap_ci(pairs, mean_probability_of_improvement)
             means.append((f"{a} " if grid else "") + f"{mean_probability_of_improvement(pairs):.2f} [{lo:.2f}, {hi:.2f}]")
         lines.append(f"\nMean over tasks (95% CI): {', '.join(means)}\n")
+    each = improvement_over_each(finals_by_task) if len(finals_by_task) > 1 else {}
+    if len({other for _, other in each}) > 1:  # (one other variant: the best-fixed-n rows already)
+        # the best fixed n above is picked after the fact; these rows pick nothing
+        grid = len({a for a, _ in each}) > 1
+        lines += ["P(adaptive > each other variant), averaged over the tasks that have both "
+                  "(no variant chosen after the fact):", "",
+                  "| " + ("adaptive variant | " if grid else "") + "against | tasks | P(adaptive > it) | 95% CI |",
+                  "|---|---|---|---|" + ("---|" if grid else "")]
+        for (a, other), pairs in each.items():
+            lo, hi = plotting.stratified_bootstrap_ci(pairs, mean_probability_of_improvement)
+            lines.append("| " + (f"{a} | " if grid else "") + f"{other} | {len(pairs)} | "
+                         f"{mean_probability_of_improvement(pairs):.2f} | [{lo:.2f}, {hi:.2f}] |")
+        lines.append("")
     return lines
 
 

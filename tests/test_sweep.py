@@ -442,6 +442,29 @@ def test_make_results_aggregate_has_stratified_intervals(tmp_path):
     assert lo <= float(point) <= hi and lo < hi
 
 
+def test_make_results_reports_adaptive_against_each_variant_over_tasks(tmp_path):
+    """Beside the best fixed n (picked after the fact), P(adaptive > each other variant) averaged
+    over the tasks that have both: adaptive beats n=1 everywhere (1.00), loses to n=2 on hopper and
+    beats it on walker (0.50), and Retrace, run on hopper only, counts one task. With a single other
+    variant the table would repeat the best-fixed-n rows, so it is left out."""
+    sac = tmp_path / "results" / "sac"
+    _write_part(sac / "hopper", {"adaptive": [3.0, 4.0, 5.0], "n=1": [0.0, 1.0, 2.0], "n=2": [6.0, 7.0, 8.0]}, wall=1.0)
+    _write_part(sac / "hopper" / "retrace", {"retrace": [4.5, 4.5, 4.5]}, wall=1.0)
+    _write_part(sac / "walker", {"adaptive": [3.0, 4.0, 5.0], "n=1": [0.0, 1.0, 2.0], "n=2": [0.0, 0.5, 1.0]}, wall=1.0)
+    doc = tmp_path / "results.md"
+    assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 0
+    table = doc.read_text().split("P(adaptive > each other variant)", 1)[1]
+    assert "| n=1 | 2 | 1.00 | [1.00, 1.00] |" in table, table
+    assert "| n=2 | 2 | 0.50 | [0.50, 0.50] |" in table
+    assert "| retrace | 1 | 0.33 | [" in table  # one task: adaptive's 3, 4, 5 against 4.5
+
+    only = tmp_path / "only"
+    for task in ("hopper", "walker"):
+        _write_part(only / "sac" / task, {"adaptive": [3.0, 4.0], "n=1": [0.0, 1.0]}, wall=1.0)
+    assert make_results.main(["--results", str(only), "--doc", str(tmp_path / "only.md")]) == 0
+    assert "each other variant" not in (tmp_path / "only.md").read_text()
+
+
 def test_make_results_aggregates_tasks_of_different_budgets_at_a_common_step(tmp_path):
     """hopper ran to 200 steps, walker to 300: the first aggregate takes each at its own budget
     (adaptive ahead on both: P = 1), the second both at 200, where walker's adaptive was behind
