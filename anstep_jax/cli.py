@@ -247,6 +247,8 @@ def main(argv=None) -> int:
             from anstep_jax import plotting
 
             _check_runs(args.runs)
+            if Path(args.png).suffix.lower() != ".png" or Path(args.png).is_dir():
+                raise ConfigError(f"--png {args.png}: name a .png file")
             if not Path(args.png).absolute().parent.is_dir():
                 raise ConfigError(f"--png {args.png}: its directory does not exist")
             for d in args.runs:

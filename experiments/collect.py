@@ -10,7 +10,9 @@ programs (Retrace is its own; more seeds of a cell, run later, are another) keep
 per program, and ``make results`` merges their variants and pools a variant's seeds across them
 (a seed of one variant in two programs is an error).
 
-Collecting over a task that already holds a run of *another* cell is refused (exit 2, nothing
+TASK must be the run's env (config.json's ``env``), so that a misspelt TASK does not become a
+second task of the suite, its seeds counted twice in the aggregate; ``--any-task-name`` allows
+another name. Collecting over a task that already holds a run of *another* cell is refused (exit 2, nothing
 copied) unless ``--overwrite`` says so. A rerun of the same cell (the same agent, variants and
 config.json fields, up to those a resume may change: ``--out``, ``--keep``, ...) replaces it, as
 the "Regenerate" lines of ``experiments/configs/*.yaml`` expect.
@@ -43,6 +45,15 @@ def _cell(run_dir: Path):
     return record.get("agent"), config, record.get("variants"), record.get("window")
 
 
+def _run_env(run_dir: Path) -> str | None:
+    """The env a run trained on, from its config.json (None without one)."""
+    try:
+        env = json.loads((run_dir / "config.json").read_text()).get("config", {}).get("env")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return env if isinstance(env, str) else None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run_dir")
@@ -51,6 +62,9 @@ def main(argv=None) -> int:
     ap.add_argument("part", nargs="?")
     ap.add_argument("--results", help="where the suites live (default: the repository's docs/results)")
     ap.add_argument("--overwrite", action="store_true", help="replace a different run already collected there")
+    ap.add_argument("--any-task-name", action="store_true",
+                    help="collect under a TASK other than the run's env (by default they must match, so "
+                         "that a misspelt TASK does not become a second task of the suite)")
     args = ap.parse_args(argv)
     run_dir = Path(args.run_dir)
     for name in [args.suite, args.task] + ([args.part] if args.part is not None else []):
@@ -60,8 +74,17 @@ def main(argv=None) -> int:
     if not (run_dir / "metrics.csv").is_file():
         print(f"collect: error: {run_dir} has no metrics.csv", file=sys.stderr)
         return 2
-    dest = Path(args.results) if args.results else ROOT / "docs" / "results"
-    dest = dest / args.suite / args.task
+    env = _run_env(run_dir)
+    if env is not None and args.task != env and not args.any_task_name:
+        print(f"collect: error: TASK {args.task!r} is not the run's env {env!r} (config.json); "
+              "name the env, or pass --any-task-name", file=sys.stderr)
+        return 2
+    root = Path(args.results) if args.results else ROOT / "docs" / "results"
+    dest = root / args.suite / args.task
+    blocking = next((p for p in [dest, *dest.parents] if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        print(f"collect: error: {blocking} is a file, not a directory", file=sys.stderr)
+        return 2
     if args.part is not None:
         dest = dest / args.part
     held = dest / "metrics.csv"

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -39,6 +40,7 @@ import sweep  # noqa: E402
 from anstep_jax.config import ConfigError, load_file  # noqa: E402
 
 CONFIGS = ROOT / "experiments" / "configs"
+DEFAULT_RESULTS, DEFAULT_DOC = ROOT / "docs" / "results", ROOT / "docs" / "results.md"
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 
@@ -53,13 +55,22 @@ def task_parts(task_dir: Path) -> list[Path]:
     return parts + sorted(p for p in task_dir.iterdir() if p.is_dir() and (p / "metrics.csv").exists())
 
 
+class ResultsError(Exception):
+    """Input ``make results`` refuses: one line on stderr, exit 2, nothing written."""
+
+
 def task_curves(task_dir: Path) -> dict:
     """``plotting.merge_curves`` over a task's programs; a seed of one variant in two programs
     stops ``make results`` with the task's name."""
     try:
         return plotting.merge_curves(task_parts(task_dir))
     except ValueError as err:
-        raise SystemExit(f"make_results: {task_dir}: {err}") from None
+        raise ResultsError(f"{task_dir}: {err}") from None
+
+
+def suite_tasks(suite_dir: Path) -> list[Path]:
+    """The task directories of one suite that hold at least one run."""
+    return sorted(p for p in suite_dir.iterdir() if p.is_dir() and task_parts(p))
 
 
 def task_table(task_dir: Path, curves: dict | None = None) -> tuple[list[dict], dict]:
@@ -255,9 +266,11 @@ def aggregate_section(finals_by_task: dict, heading: str) -> list[str]:
     return lines
 
 
-def suite_section(suite_dir: Path) -> str:
+def suite_section(suite_dir: Path, doc_dir: Path) -> str:
+    """One suite's tables, figures (written next to its tasks, linked relative to ``doc_dir``, the
+    document's folder) and aggregates."""
     lines = [f"### {suite_dir.name}", ""]
-    tasks = sorted(p for p in suite_dir.iterdir() if p.is_dir() and task_parts(p))
+    tasks = suite_tasks(suite_dir)
     finals_by_task, curves_by_task, budgets = {}, {}, {}
     for task in tasks:
         curves = task_curves(task)
@@ -301,7 +314,7 @@ def suite_section(suite_dir: Path) -> str:
         lines.append("")
         png = suite_dir / f"{task.name}.png"
         plotting.plot_curves(task_parts(task), png, title=f"{suite_dir.name}: {task.name}", prefix_runs=False)
-        lines += [f"![{task.name}](results/{suite_dir.name}/{png.name})", ""]
+        lines += [f"![{task.name}]({Path(os.path.relpath(png, doc_dir)).as_posix()})", ""]
     if len(set(budgets.values())) > 1:  # tasks of different lengths: say so, and aggregate them alike too
         spans = ", ".join(f"{t} {b:,}" for t, b in budgets.items())
         common = common_budget(curves_by_task)
@@ -319,20 +332,40 @@ def suite_section(suite_dir: Path) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--results", default=str(ROOT / "docs" / "results"))
-    ap.add_argument("--doc", default=str(ROOT / "docs" / "results.md"))
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--results", default=str(DEFAULT_RESULTS),
+                    help="the collected runs, <suite>/<task>/ (default: the committed docs/results)")
+    ap.add_argument("--doc", default=str(DEFAULT_DOC),
+                    help="the document whose generated section is rewritten (default: the committed "
+                         "docs/results.md; needed with --results)")
     args = ap.parse_args(argv)
-    results = Path(args.results)
-    suites = sorted(p for p in results.iterdir() if p.is_dir()) if results.exists() else []
-    body = "\n\n".join(suite_section(s) for s in suites) or "No committed results yet."
-    doc = Path(args.doc)
+    results, doc = Path(args.results), Path(args.doc)
+    try:
+        if results.resolve() != DEFAULT_RESULTS.resolve():
+            if doc.resolve() == DEFAULT_DOC.resolve():
+                raise ResultsError("--results DIR needs --doc FILE: the default document is the "
+                                   "committed docs/results.md")
+            if not results.is_dir():
+                raise ResultsError(f"--results {results}: no such directory")
+        if doc.exists() and not doc.is_file():
+            raise ResultsError(f"--doc {doc}: not a file")
+        if not doc.parent.is_dir():
+            raise ResultsError(f"--doc {doc}: no such directory {doc.parent}")
+        suites = sorted(p for p in results.iterdir() if p.is_dir()) if results.exists() else []
+        for suite in suites:  # every task readable before anything is written
+            for task in suite_tasks(suite):
+                task_curves(task)
+    except ResultsError as err:
+        print(f"make_results: error: {err}", file=sys.stderr)
+        return 2
+    body = "\n\n".join(suite_section(s, doc.parent) for s in suites) or "No committed results yet."
     text = doc.read_text() if doc.exists() else f"# Results\n\n{BEGIN}\n{END}\n"
     if BEGIN not in text:
         text += f"\n{BEGIN}\n{END}\n"
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
-    doc.write_text(f"{head}{BEGIN}\n<!-- generated by experiments/make_results.py from docs/results/*/*/metrics.csv -->\n\n{body}\n{END}{tail}")
+    source = Path(os.path.relpath(results, ROOT)).as_posix() if results.resolve().is_relative_to(ROOT) else results
+    doc.write_text(f"{head}{BEGIN}\n<!-- generated by experiments/make_results.py from {source}/*/*/metrics.csv -->\n\n{body}\n{END}{tail}")
     print(f"wrote {doc} from {len(suites)} suites")
     return 0
 

@@ -91,7 +91,12 @@ def main(argv=None) -> int:
         spec = load_file(args.spec, what="the experiment file")
         if args.only:
             spec = select_variants(spec, args.only.split(","))
-        overrides = {**parse_sets(args.set), "out": args.out, "resume": args.resume, "overwrite": args.overwrite}
+        sets = parse_sets(args.set)
+        for key in ("out", "resume", "overwrite", "steps", "seeds"):  # fields with options of their own
+            if key in sets and (key in ("out", "resume", "overwrite") or getattr(args, key) is not None):
+                raise ConfigError(f"--set {key}=...: give --{key} instead" if key in ("out", "resume", "overwrite")
+                                  else f"--{key} {getattr(args, key)} and --set {key}={sets[key]}: give one")
+        overrides = {**sets, "out": args.out, "resume": args.resume, "overwrite": args.overwrite}
         if args.steps is not None:
             overrides["steps"] = args.steps
         if args.seeds is not None:

@@ -132,6 +132,17 @@ def test_plot_two_runs(two_runs, tmp_path, capsys):
         assert (run / "curve.png").stat().st_size > 1000
 
 
+def test_plot_refuses_an_output_that_is_not_a_png_file(two_runs, tmp_path, capsys):
+    """``--png notes.md`` (matplotlib would raise on the format) and ``--png <a run folder>``
+    (matplotlib would write ``<folder>.png`` beside it): one line, exit 2, nothing written."""
+    (tmp_path / "notes.md").write_text("mine")
+    for png in (tmp_path / "notes.md", two_runs[0]):
+        assert cli.main(["plot", *map(str, two_runs), "--png", str(png)]) == 2
+        (err,) = capsys.readouterr().err.strip().splitlines()
+        assert "name a .png file" in err, err
+    assert (tmp_path / "notes.md").read_text() == "mine" and not Path(f"{two_runs[0]}.png").exists()
+
+
 def test_plot_a_training_metric(two_runs, tmp_path, capsys):
     """``--metric`` plots any per-chunk column (here the effective n) at the chunks' env steps;
     a column a run has no values of is one line, before any file is written."""

@@ -140,7 +140,7 @@ def _write_part(path: Path, variants: dict[str, list[float]], wall: float, first
     (path / "config.json").write_text(json.dumps({"versions": {"devices": "TEST GPU"}}))
 
 
-def test_make_results_merges_the_programs_of_one_task(tmp_path):
+def test_make_results_merges_the_programs_of_one_task(tmp_path, capsys):
     task = tmp_path / "results" / "sac" / "hopper"
     _write_part(task, {"adaptive": [3.0, 4.0], "n=1": [1.0, 2.0]}, wall=11.0)
     _write_part(task / "retrace", {"retrace": [5.0, 6.0]}, wall=22.0)
@@ -152,11 +152,37 @@ def test_make_results_merges_the_programs_of_one_task(tmp_path):
     assert "adaptive, n=1: wall 11 s" in text and "retrace: wall 22 s" in text and "TEST GPU" in text
     assert "| hopper | n=1 | 1.00 |" in text  # P(adaptive > best fixed n): every adaptive seed wins
     (task / "retrace" / "metrics.csv").write_text((task / "metrics.csv").read_text())
-    with pytest.raises(SystemExit, match="two programs"):
-        make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)])
+    before = doc.read_text()
+    assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 2
+    assert "two programs" in capsys.readouterr().err and doc.read_text() == before  # nothing written
 
 
-def test_make_results_pools_the_seeds_of_a_variant_run_as_two_programs(tmp_path):
+def test_make_results_refuses_bad_paths_before_writing_and_links_figures_from_the_doc(tmp_path, capsys):
+    """A mistyped --results, --results without --doc (which would rewrite the committed
+    docs/results.md), a --doc in a missing folder or naming a folder: one line, exit 2, nothing
+    written. A doc elsewhere than the results' parent links the figures relative to itself."""
+    results = tmp_path / "mine"
+    _write_part(results / "sac" / "hopper", {"adaptive": [3.0, 4.0], "n=1": [1.0, 2.0]}, wall=1.0)
+    committed = make_results.DEFAULT_DOC.read_text()
+    for argv in (["--results", str(tmp_path / "mnie"), "--doc", str(tmp_path / "d.md")],
+                 ["--results", str(results)],
+                 ["--results", str(results), "--doc", str(tmp_path / "no" / "d.md")],
+                 ["--results", str(results), "--doc", str(tmp_path)]):
+        assert make_results.main(argv) == 2, argv
+        (err,) = capsys.readouterr().err.strip().splitlines()
+        assert err.startswith("make_results: error:"), err
+    assert make_results.DEFAULT_DOC.read_text() == committed
+    assert not (tmp_path / "d.md").exists() and not (results / "sac" / "hopper.png").exists()
+    doc = tmp_path / "report" / "d.md"
+    doc.parent.mkdir()
+    assert make_results.main(["--results", str(results), "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    assert "![hopper](../mine/sac/hopper.png)" in text, text
+    assert (doc.parent / "../mine/sac/hopper.png").is_file()
+    assert f"from {results}/*/*/metrics.csv" in text
+
+
+def test_make_results_pools_the_seeds_of_a_variant_run_as_two_programs(tmp_path, capsys):
     """More seeds of a cell, run later as a program of their own: one row per variant over all
     seeds, each program's wall time named with its seeds; a seed in both programs is refused."""
     task = tmp_path / "results" / "probe" / "seaquest"
@@ -172,9 +198,9 @@ def test_make_results_pools_the_seeds_of_a_variant_run_as_two_programs(tmp_path)
     assert "| adaptive | 4 | 200 | 5.00 |" in out, out
     assert "adaptive, n=1 (seeds 0, 1): wall 11 s" in out and "adaptive, n=1 (seeds 2, 3): wall 22 s" in out
     (later / "metrics.csv").write_text((task / "metrics.csv").read_text())  # seeds 0, 1 again
-    with pytest.raises(SystemExit, match="seed 0 in two programs") as e:
-        make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)])
-    assert str(task) in str(e.value) and str(later) in str(e.value)  # both programs named
+    assert make_results.main(["--results", str(tmp_path / "results"), "--doc", str(doc)]) == 2
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert "seed 0 in two programs" in err and str(task) in err and str(later) in err  # both programs named
 
 
 def test_make_results_reports_each_adaptive_variant_of_a_grid(tmp_path):
@@ -196,6 +222,23 @@ def test_collect_refuses_paths_as_names(tmp_path, capsys):
     assert collect.main([str(run), "..", "x"]) == 2
     assert collect.main([str(run), "sac", "a/b"]) == 2
     assert collect.main([str(tmp_path / "nothing"), "sac", "x"]) == 2
+
+
+def test_collect_refuses_a_task_that_is_not_the_runs_env_and_a_file_in_the_way(tmp_path, capsys):
+    """A misspelt TASK would become a second task of the suite, its seeds counted twice in the
+    aggregate: refused unless --any-task-name; a --results that is a file: one line, exit 2."""
+    run = tmp_path / "run"
+    _write_part(run, {"n=1": [1.0]}, wall=1.0)
+    (run / "config.json").write_text(json.dumps({"agent": "dqn", "config": {"env": "CartPole-v1"}}))
+    mine = tmp_path / "mine"
+    assert collect.main([str(run), "dqn", "CartPol-v1", "--results", str(mine)]) == 2
+    assert "is not the run's env 'CartPole-v1'" in capsys.readouterr().err and not mine.exists()
+    assert collect.main([str(run), "dqn", "cartpole_long", "--results", str(mine), "--any-task-name"]) == 0
+    a_file = tmp_path / "afile"
+    a_file.write_text("")
+    assert collect.main([str(run), "dqn", "CartPole-v1", "--results", str(a_file)]) == 2
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert err == f"collect: error: {a_file} is a file, not a directory"
 
 
 def test_collect_drops_a_previous_runs_summary(tmp_path, monkeypatch, capsys):
@@ -269,7 +312,14 @@ def test_bad_set_exits_2_before_writing(tmp_path, capsys):
         assert sweep.main([spec, "--out", str(tmp_path / "r"), "--set", bad]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("sweep: error:"), err
-    assert not (tmp_path / "r").exists()
+    # a field with an option of its own, set both ways (or --out/--resume/--overwrite by --set),
+    # would have one of them dropped without a word
+    for extra in (["--steps", "5000", "--set", "steps=1000"], ["--seeds", "2", "--set", "seeds=3"],
+                  ["--set", f"out={tmp_path / 'other'}"], ["--set", "overwrite=true"]):
+        assert sweep.main([spec, "--out", str(tmp_path / "r"), *extra]) == 2, extra
+        (err,) = capsys.readouterr().err.strip().splitlines()
+        assert err.startswith("sweep: error: --"), err
+    assert not (tmp_path / "r").exists() and not (tmp_path / "other").exists()
 
 
 @settings(max_examples=60, deadline=None)
@@ -523,7 +573,7 @@ def test_a_sweep_records_the_command_that_reruns_it_and_make_results_prints_it(t
     assert command == ["python", "experiments/sweep.py", cfg, *args]
     assert sweep.main([*command[2:], "--out", str(tmp_path / "again"), "--check"]) == 0
     results = tmp_path / "results"
-    assert collect.main([str(out), "dqn", "cartpole", "--results", str(results)]) == 0
+    assert collect.main([str(out), "dqn", "CartPole-v1", "--results", str(results)]) == 0
     doc = tmp_path / "results.md"
     assert make_results.main(["--results", str(results), "--doc", str(doc)]) == 0
     assert f"Rerun it: `python experiments/sweep.py {cfg} --steps 2000 --seeds 1 --only n=1 --set eval_every=1000" in doc.read_text()
