@@ -163,7 +163,8 @@ def build_parser(load: str | None = "all") -> argparse.ArgumentParser:
     compare.add_argument("runs", nargs="+", help="run directories")
     compare.add_argument("--paired", metavar="VARIANT", default=None,
                          help="also print VARIANT minus every other variant, seed by seed (AUC and final "
-                              "return: mean +- SE, seeds ahead), the runs' seeds pooled")
+                              "return: mean +- SE, seeds ahead), the runs' seeds pooled; a prefix that "
+                              "names one variant is that variant (adaptive for adaptive(n_max=8,d=0.25))")
     compare.add_argument("--until", metavar="STEPS", type=int, default=None,
                          help="compare at a budget: only the evaluations at or before STEPS env steps "
                               "(final = the last of them; AUC over them), for runs of different lengths")
@@ -272,18 +273,21 @@ def main(argv=None) -> int:
                             first = min(plotting.curve_arrays(curves[variant])[0], default="none")
                             raise ConfigError(f"--until {args.until}: {d} ({variant}) has no evaluation "
                                               f"at or before it (its first is at {first} env steps)")
-            paired = None
-            if args.paired is not None:
+            paired, reference = None, args.paired
+            if reference is not None:
                 try:
-                    paired = plotting.paired_differences(
-                        plotting.curves_until(plotting.merge_curves(args.runs), args.until), args.paired)
+                    curves = plotting.curves_until(plotting.merge_curves(args.runs), args.until)
+                    starting = [v for v in curves if v.startswith(reference)]
+                    if reference not in curves and len(starting) == 1:  # "adaptive" for "adaptive(n_max=8,d=0.25)"
+                        reference = starting[0]
+                    paired = plotting.paired_differences(curves, reference)
                 except ValueError as err:
                     raise ConfigError(f"--paired: {err}") from None
             print(plotting.format_table(plotting.final_table(args.runs, until=args.until)))
             if paired is not None:
                 print()
-                print(plotting.format_paired(paired, args.paired) if paired
-                      else f"no variant shares two or more seeds with {args.paired!r}")
+                print(plotting.format_paired(paired, reference) if paired
+                      else f"no variant shares two or more seeds with {reference!r}")
             return 0
         raise ConfigError(f"cannot run {args.command!r} from here")
     except ConfigError as e:

@@ -816,8 +816,12 @@ def run(
     if warning and writer:
         log(warning)
     if planned != config.steps and writer:
+        eval_every = getattr(config, "eval_every", None)
+        taken = (f"; --eval-every {eval_every:,} taken as {trainer.steps_per_chunk:,}, whole vector steps "
+                 f"of --num-envs {config.num_envs}" if eval_every and trainer.num_chunks > 1
+                 and eval_every != trainer.steps_per_chunk else "")
         log(f"note: the run takes {planned:,} env steps per seed, --steps {config.steps:,} rounded up "
-            f"to whole evaluation chunks ({trainer.num_chunks} x {trainer.steps_per_chunk:,})")
+            f"to whole evaluation chunks ({trainer.num_chunks} x {trainer.steps_per_chunk:,}){taken}")
     if jax.process_count() > 1:  # every process has checked --out before process 0 writes
         from jax.experimental import multihost_utils
 

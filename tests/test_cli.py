@@ -199,6 +199,10 @@ def test_compare_paired_subtracts_seed_by_seed(two_runs, capsys):
     assert row["variant"] == "n=2" and row["seeds"] == 3
     assert f"| {ref} minus | seeds | AUC difference |" in out
     assert f"| n=2 | 3 | {row['auc']:+.2f} +- {row['auc_se']:.2f}" in out, out
+    # a standalone run's variant is named with its settings (adaptive(n_max=...,d=...)): a prefix
+    # that names one variant is that variant
+    assert ref != "adaptive" and cli.main(["compare", *map(str, two_runs), "--paired", "adaptive"]) == 0
+    assert capsys.readouterr().out == out
     assert _exit_code(lambda: cli.main(["compare", *map(str, two_runs), "--paired", "n=7"])) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("anstep: error: --paired: no variant 'n=7'"), err

@@ -697,6 +697,9 @@ def test_steps_are_whole_chunks_and_a_short_run_is_one(tmp_path, steps, eval_eve
                                          eval_every=eval_every), make_fake_trainer, log=lines.append)
     assert res["env_steps"] == planned
     assert any("rounded up" in line for line in lines) == (planned > steps)
+    chunk = planned // chunks  # an --eval-every the chunks could not keep is named too
+    taken = f"--eval-every {eval_every:,} taken as {chunk:,}"
+    assert any(taken in line for line in lines) == (planned > steps and chunks > 1 and chunk != eval_every), lines
 
 
 def test_progress_n_summary():
