@@ -45,15 +45,6 @@ def _cell(run_dir: Path):
     return record.get("agent"), config, record.get("variants"), record.get("window")
 
 
-def _run_env(run_dir: Path) -> str | None:
-    """The env a run trained on, from its config.json (None without one)."""
-    try:
-        env = json.loads((run_dir / "config.json").read_text()).get("config", {}).get("env")
-    except (OSError, ValueError, AttributeError):
-        return None
-    return env if isinstance(env, str) else None
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run_dir")
@@ -74,8 +65,9 @@ def main(argv=None) -> int:
     if not (run_dir / "metrics.csv").is_file():
         print(f"collect: error: {run_dir} has no metrics.csv", file=sys.stderr)
         return 2
-    env = _run_env(run_dir)
-    if env is not None and args.task != env and not args.any_task_name:
+    cell = _cell(run_dir)
+    env = cell[1].get("env") if cell is not None else None
+    if isinstance(env, str) and args.task != env and not args.any_task_name:
         print(f"collect: error: TASK {args.task!r} is not the run's env {env!r} (config.json); "
               "name the env, or pass --any-task-name", file=sys.stderr)
         return 2

@@ -111,7 +111,7 @@ def task_programs(task_dir: Path) -> list[dict]:
     return programs
 
 
-RUN_ONLY = {"out", "resume", "overwrite"}  # where a run goes, not what it is
+RUN_ONLY = sweep.RUN_ONLY
 
 
 @functools.cache

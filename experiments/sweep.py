@@ -31,6 +31,9 @@ from anstep_jax.config import ConfigError, from_dict, load_file, parse_sets, par
 TARGET_FIELDS = {"target", "n", "n_max", "decay", "decay_unit", "trace_length", "retrace_lambda"}
 
 
+RUN_ONLY = {"out", "resume", "overwrite"}  # where a run goes, not what it is
+
+
 def build(spec: dict, overrides: dict):
     agent = spec.get("agent")
     if agent not in AGENTS:
@@ -92,10 +95,11 @@ def main(argv=None) -> int:
         if args.only:
             spec = select_variants(spec, args.only.split(","))
         sets = parse_sets(args.set)
-        for key in ("out", "resume", "overwrite", "steps", "seeds"):  # fields with options of their own
-            if key in sets and (key in ("out", "resume", "overwrite") or getattr(args, key) is not None):
-                raise ConfigError(f"--set {key}=...: give --{key} instead" if key in ("out", "resume", "overwrite")
-                                  else f"--{key} {getattr(args, key)} and --set {key}={sets[key]}: give one")
+        if run_only := sorted(RUN_ONLY & sets.keys()):  # fields with options of their own
+            raise ConfigError(f"--set {run_only[0]}=...: give --{run_only[0]} instead")
+        for key in ("steps", "seeds"):
+            if key in sets and getattr(args, key) is not None:
+                raise ConfigError(f"--{key} {getattr(args, key)} and --set {key}={sets[key]}: give one")
         overrides = {**sets, "out": args.out, "resume": args.resume, "overwrite": args.overwrite}
         if args.steps is not None:
             overrides["steps"] = args.steps
