@@ -72,7 +72,7 @@ def build(spec: dict, overrides: dict):
     variants_spec = spec.get("variants") or [{"label": base.target}]
     from anstep_jax import run as run_lib
 
-    variants, windows, kinds = [], [], set()
+    variants, windows, kinds, lambdas = [], [], set(), set()
     for v in variants_spec:
         v = dict(v)
         label = str(v.pop("label", ""))
@@ -81,15 +81,22 @@ def build(spec: dict, overrides: dict):
             raise ConfigError(f"variant {label!r}: only target fields may vary, not {sorted(bad)}")
         c = from_dict(cls, {**base.to_dict(), **v})
         kinds.add(c.target == "retrace")
+        if c.target == "retrace":
+            lambdas.add(c.retrace_lambda)
         windows.append(c.window)
         buffer_size = getattr(c, "buffer_size", 1)
         variants.append(run_lib.Variant(label or c.target,
                                         target_params(c, buffer_size, getattr(c, "updates_per_iter", 1))))
     if len(kinds) > 1:
         raise ConfigError("Retrace variants need their own sweep file (a different program)")
+    if len(lambdas) > 1:  # lambda is compiled into the program (config), not row data as n is
+        raise ConfigError(f"Retrace variants with different retrace_lambda ({', '.join(map(str, sorted(lambdas)))}) "
+                          "need their own sweep files (lambda is part of the compiled program)")
     if len({v.label for v in variants}) != len(variants):
         raise ConfigError("variant labels must be unique")
     base = dataclasses.replace(base, target="retrace" if kinds == {True} else base.target)
+    if lambdas:  # a lambda set only in the variants is the program's, not the config's default
+        base = dataclasses.replace(base, retrace_lambda=lambdas.pop())
     return agent, mod, base, variants, max(windows)
 
 

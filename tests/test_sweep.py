@@ -73,6 +73,19 @@ def test_retrace_and_nstep_in_one_file_is_refused(tmp_path):
         sweep.build(spec, {"out": str(tmp_path)})
 
 
+def test_retrace_lambda_of_the_variants_is_the_programs(tmp_path):
+    """retrace_lambda is compiled into the program: variants that differ in it are refused, and a
+    lambda given only in the variants is the one the program runs with (not the config's 1.0)."""
+    spec = {"agent": "dqn", "config": {"env": "CartPole-v1"},
+            "variants": [{"label": "a", "target": "retrace", "retrace_lambda": 0.9},
+                         {"label": "b", "target": "retrace", "retrace_lambda": 0.5}]}
+    with pytest.raises(ConfigError, match="different retrace_lambda"):
+        sweep.build(spec, {"out": str(tmp_path)})
+    spec["variants"][1]["retrace_lambda"] = 0.9
+    _, _, base, variants, _ = sweep.build(spec, {"out": str(tmp_path)})
+    assert base.target == "retrace" and base.retrace_lambda == 0.9 and len(variants) == 2
+
+
 def test_non_target_field_in_a_variant_is_refused(tmp_path):
     spec = {"agent": "dqn", "config": {"env": "CartPole-v1"},
             "variants": [{"label": "a", "target": "nstep", "lr": 0.1}]}
