@@ -290,8 +290,7 @@ def load_run(run_dir: Path | str, step: int | None = None) -> LoadedRun:
     module = importlib.import_module(module_name)
     config = from_dict(getattr(module, cls_name), {**record["config"], "resume": False, "overwrite": False})
     trainer = module.make_trainer(config, record["window"])
-    variants = [Variant(v["label"], TargetParams(n_max=jnp.int32(v["n_max"]), decay=jnp.float32(float(v["decay"]))))
-                for v in record["variants"]]
+    variants = [variant_from_record(v) for v in record["variants"]]
     keys, batch, seed_of, label_of = batch_rows(config.seed, config.seeds, variants)
     step = _checkpoint_step(run_dir, step)
     # A run sharded over several devices saved its rows padded to a multiple of them (copies of
@@ -642,8 +641,19 @@ def rerun_command(prefix: list[str], argv: list[str]) -> list[str]:
 
 
 def variant_records(variants: list[Variant]) -> list[dict]:
-    """The variants as config.json records them: label, n_max and decay (Eq. 7's parameters)."""
-    return [dict(label=v.label, n_max=int(v.params.n_max), decay=float(v.params.decay)) for v in variants]
+    """The variants as config.json records them: label, n_max and decay (Eq. 7's parameters),
+    and soft_nstep where the rows of the program differ in it (SAC)."""
+    return [dict(label=v.label, n_max=int(v.params.n_max), decay=float(v.params.decay),
+                 **({} if v.params.soft_nstep is None else {"soft_nstep": bool(v.params.soft_nstep)}))
+            for v in variants]
+
+
+def variant_from_record(record: dict) -> Variant:
+    """The :class:`Variant` a config.json record (:func:`variant_records`) describes."""
+    soft = record.get("soft_nstep")
+    return Variant(record["label"], TargetParams(
+        n_max=jnp.int32(record["n_max"]), decay=jnp.float32(float(record["decay"])),
+        soft_nstep=None if soft is None else jnp.float32(bool(soft))))
 
 
 def default_variants(trainer: Trainer, config) -> list[Variant]:

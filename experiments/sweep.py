@@ -1,7 +1,8 @@
 """One command per experiment cell: seeds x target variants of one task in ONE compiled program.
 
-Variants that differ only in data (fixed n, n_max, decay) share the program (n is data, the
-window is the largest n); Retrace needs its own file.
+Variants that differ only in data (fixed n, n_max, decay; for SAC also ``soft_nstep``, a 0/1 per
+row) share the program (n is data, the window is the largest n); Retrace needs its own file, and
+Retrace variants share one ``retrace_lambda`` (it is compiled in).
 
     python experiments/sweep.py experiments/configs/minatar_breakout.yaml --out runs/minatar/breakout
     python experiments/sweep.py CONFIG --out DIR --steps 200000 --seeds 2     # a smaller budget
@@ -24,11 +25,13 @@ import dataclasses
 import importlib
 import sys
 
+import jax.numpy as jnp
+
 from anstep_jax.agents.common import target_params
 from anstep_jax.cli import AGENTS
 from anstep_jax.config import ConfigError, from_dict, load_file, parse_sets, parse_value  # noqa: F401 (re-exported)
 
-TARGET_FIELDS = {"target", "n", "n_max", "decay", "decay_unit", "trace_length", "retrace_lambda"}
+TARGET_FIELDS = {"target", "n", "n_max", "decay", "decay_unit", "trace_length", "retrace_lambda", "soft_nstep"}
 
 
 RUN_ONLY = {"out", "resume", "overwrite"}  # where a run goes, not what it is
@@ -72,7 +75,7 @@ def build(spec: dict, overrides: dict):
     variants_spec = spec.get("variants") or [{"label": base.target}]
     from anstep_jax import run as run_lib
 
-    variants, windows, kinds, lambdas = [], [], set(), set()
+    variants, windows, kinds, lambdas, softs = [], [], set(), set(), []
     for v in variants_spec:
         v = dict(v)
         label = str(v.pop("label", ""))
@@ -84,6 +87,7 @@ def build(spec: dict, overrides: dict):
         if c.target == "retrace":
             lambdas.add(c.retrace_lambda)
         windows.append(c.window)
+        softs.append(getattr(c, "soft_nstep", None))
         buffer_size = getattr(c, "buffer_size", 1)
         variants.append(run_lib.Variant(label or c.target,
                                         target_params(c, buffer_size, getattr(c, "updates_per_iter", 1))))
@@ -97,6 +101,12 @@ def build(spec: dict, overrides: dict):
     base = dataclasses.replace(base, target="retrace" if kinds == {True} else base.target)
     if lambdas:  # a lambda set only in the variants is the program's, not the config's default
         base = dataclasses.replace(base, retrace_lambda=lambdas.pop())
+    if len(set(softs)) > 1:  # SAC rows with and without --soft-nstep: one program, the flag as data
+        variants = [dataclasses.replace(v, params=v.params.replace(soft_nstep=jnp.float32(s)))
+                    for v, s in zip(variants, softs, strict=True)]
+        base = dataclasses.replace(base, soft_nstep=True)
+    elif softs[0] is not None:  # the same for every row: the program's (as in the config)
+        base = dataclasses.replace(base, soft_nstep=softs[0])
     return agent, mod, base, variants, max(windows)
 
 

@@ -693,3 +693,39 @@ def test_make_results_finds_the_command_of_a_run_that_did_not_record_one():
     assert make_results.matched_command({**record, "window": window + 1}) is None
     renamed = [dict(v, label="other") if v["label"] == "n=1" else v for v in record["variants"]]
     assert make_results.matched_command({**record, "variants": renamed}) is None
+
+
+def test_soft_and_plain_sac_rows_share_one_program_and_match_their_own_programs(tmp_path):
+    """``soft_nstep`` may vary across a file's variants: the rows run in one program with the flag
+    as per-row data (TargetParams.soft_nstep), each row the same, bit for bit on the CPU, as in a
+    program of its own kind, and config.json records each row's flag (so a rerun rebuilds it)."""
+    cfg = dict(env="Pendulum-v1", num_envs=2, buffer_size=64, batch_size=8, hidden=16,
+               updates_per_iter=1, learning_starts=0, steps=40, eval_every=20, eval_episodes=1,
+               seeds=2, checkpoint_every=0)
+    plain = {"label": "n=4", "target": "nstep", "n": 4}
+    soft = {"label": "n=4 soft", "target": "nstep", "n": 4, "soft_nstep": True}
+
+    def run(name, variants):
+        spec = tmp_path / f"{name}.yaml"
+        spec.write_text(json.dumps({"agent": "sac", "config": cfg, "variants": variants}))
+        assert sweep.main([str(spec), "--out", str(tmp_path / name)]) == 0
+        with open(tmp_path / name / "metrics.csv") as f:
+            return {(r["variant"], r["seed"], r["env_steps"]): (r["eval_return"], r["loss"], r["q_mean"])
+                    for r in csv.DictReader(f)}
+
+    mixed = run("mixed", [plain, soft])
+    alone = {**run("plain", [plain]), **run("soft", [soft])}
+    assert mixed.keys() == alone.keys()
+    got, want = (np.array([d[k] for k in sorted(alone)], float) for d in (mixed, alone))
+    # Equal up to float rounding: XLA may order a reduction differently in a program of 4 rows
+    # than in one of 2 (seen: 1 metric of 24 off in its 8th digit).
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    q_mean = {k[0]: float(v[2]) for k, v in mixed.items() if k[2] == "40" and k[1] == "0"}
+    assert abs(q_mean["n=4"] - q_mean["n=4 soft"]) > 1e-4 * abs(q_mean["n=4"])  # the flag acts on its rows
+    record = json.loads((tmp_path / "mixed" / "config.json").read_text())
+    assert [v.get("soft_nstep") for v in record["variants"]] == [False, True]
+    assert record["config"]["soft_nstep"] is True
+    plain_record = json.loads((tmp_path / "plain" / "config.json").read_text())
+    assert "soft_nstep" not in plain_record["variants"][0]  # one kind of row: the config's, as before
+    loaded = run_lib.load_run(tmp_path / "mixed")
+    assert np.asarray(loaded.variants.soft_nstep).tolist() == [0.0, 0.0, 1.0, 1.0]  # rows: variant-major

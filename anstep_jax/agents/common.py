@@ -22,11 +22,14 @@ class TargetParams:
 
     ``n = min(adaptive_n(policy_age, n_max, decay), steps to the episode end / write head)``.
     A fixed n is ``n_max = n, decay = inf``; Retrace uses ``n_max = trace_length, decay = inf``.
-    ``decay`` is in learner updates.
+    ``decay`` is in learner updates.  ``soft_nstep`` (SAC's n-step and adaptive targets only) is
+    1.0 or 0.0 per row where the rows of one program differ in ``--soft-nstep``, so soft and plain
+    rows share it; ``None`` (no leaf) leaves it to the config, for every row alike.
     """
 
     n_max: jax.Array  # int32 scalar
     decay: jax.Array  # float32 scalar, learner updates; inf for a fixed n
+    soft_nstep: jax.Array | None = None  # float32 scalar 0/1, or None: the config's soft_nstep
 
 
 # The --compact-replay flag of every replay agent (anstep_jax.buffer, "Compact replay").

@@ -368,14 +368,17 @@ def build(config: SACConfig, window: int | None = None) -> SACParts:
         del window
         return jax.random.normal(key, (batch, act_dim))
 
-    def nstep_from_noise(eps, params, target_critic, obs_norm, buf, win, alpha):
+    def nstep_from_noise(eps, params, target_critic, obs_norm, buf, win, alpha, soft=None):
+        """``soft``: the row's 0/1 ``TargetParams.soft_nstep`` where a program mixes soft and
+        plain rows (``config.soft_nstep`` is then on, so the bonus is computed); None: the config's."""
         boot_obs = buffer_lib.gather_bootstrap(buf, win, "next_obs")
         v, _ = soft_value_from_noise(eps, params, target_critic, obs_norm, boot_obs, alpha)
         reward = config.reward_scale * win.reward
         if config.soft_nstep:  # -alpha log mu(a_k|s_k) at the window steps after the first
             log_mu = buffer_lib.gather_window(buf, win, "log_mu")  # [B, T]
             later = jnp.arange(reward.shape[1])[None, :] > 0
-            reward = reward - jnp.where(later, alpha * log_mu, 0.0)
+            bonus = jnp.where(later, alpha * log_mu, 0.0)
+            reward = reward - (bonus if soft is None else bonus * soft)
         return (buffer_lib.nstep_target(buf, win.replace(reward=reward), config.gamma, v),
                 win.n.astype(jnp.float32))
 
@@ -384,7 +387,8 @@ def build(config: SACConfig, window: int | None = None) -> SACParts:
         return (jax.random.normal(k_w, (batch, window, act_dim)),
                 jax.random.normal(k_b, (batch, act_dim)))
 
-    def retrace_from_noise(noise, params, target_critic, obs_norm, buf, win, alpha):
+    def retrace_from_noise(noise, params, target_critic, obs_norm, buf, win, alpha, soft=None):
+        del soft  # Retrace's V(s_k) terms carry the entropy bonus already
         eps_w, eps_b = noise
         obs_w = buffer_lib.gather_window(buf, win, "obs")  # [B, T, obs]
         act_w = buffer_lib.gather_window(buf, win, "action")  # [B, T, d]
@@ -550,7 +554,8 @@ def make_learner(config: SACConfig, window: int | None = None) -> Learner:
         a0 = buffer_lib.gather(buf, win, "action")
         alpha = jnp.exp(params.log_alpha)
         g, trace_reach = jax.lax.stop_gradient(parts.target_from_noise(
-            noise["target"], params, state.target_critic, obs_norm, buf, win, alpha))
+            noise["target"], params, state.target_critic, obs_norm, buf, win, alpha,
+            soft=variant.soft_nstep))
 
         def critic_loss_fn(critic_params):
             q = q_values(critic_params, obs_norm, obs0, a0)  # [B, 2]
