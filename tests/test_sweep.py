@@ -54,7 +54,7 @@ def test_sac_suite_covers_the_issue():
         env = spec["config"]["env"]
         if env == "Pendulum-v1":  # the gymnax quick check (sac_pendulum.yaml), not an MJX task
             continue
-        if path.stem.endswith(("_decay", "_soft_nstep", "_age_probe")):  # studies beside the suite
+        if path.stem.endswith(("_decay", "_soft_nstep", "_age_probe", "_soft_vs_plain")):  # studies beside the suite
             continue
         for v in spec["variants"]:
             labels.setdefault(env, set()).add(v["label"])
