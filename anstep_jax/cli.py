@@ -168,6 +168,10 @@ def build_parser(load: str | None = "all") -> argparse.ArgumentParser:
     compare.add_argument("--until", metavar="STEPS", type=int, default=None,
                          help="compare at a budget: only the evaluations at or before STEPS env steps "
                               "(final = the last of them; AUC over them), for runs of different lengths")
+    compare.add_argument("--identical", action="store_true",
+                         help="instead, for exactly two runs: how many rows (variant, seed, evaluation) are "
+                              "the same bit for bit in every column but the timing ones, and the first "
+                              "that is not (is a rerun, or a row in another program, reproducible?)")
     return parser
 
 
@@ -263,6 +267,15 @@ def main(argv=None) -> int:
             from anstep_jax import plotting
 
             _check_runs(args.runs)
+            if args.identical:
+                if len(args.runs) != 2 or args.paired is not None or args.until is not None:
+                    raise ConfigError("--identical compares exactly two runs, without --paired or --until")
+                report = plotting.identical_rows(*args.runs)
+                if not report["shared"]:
+                    raise ConfigError(f"--identical: {args.runs[0]} and {args.runs[1]} share no "
+                                      "(variant, seed, env steps) row")
+                print(plotting.format_identical(report, *args.runs))
+                return 0
             if args.until is not None:
                 if args.until < 0:
                     raise ConfigError(f"--until must be >= 0 env steps, got {args.until}")

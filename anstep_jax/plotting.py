@@ -228,3 +228,51 @@ def format_table(rows: list[dict]) -> str:
             f"{r['final_mean']:.1f} | [{r['ci_low']:.1f}, {r['ci_high']:.1f}] | {r['iqm']:.1f} | {r['auc']:.1f} |"
         )
     return "\n".join(lines)
+
+
+TIMING = ("sps", "wall_s")  # run.TIMING_COLUMNS: the only columns two identical runs differ in
+
+
+def identical_rows(run_a: Path | str, run_b: Path | str) -> dict:
+    """Which evaluation rows of two runs are the same, bit for bit.
+
+    Rows are matched on (variant, seed, env_steps); every column both runs have, timing aside,
+    is compared as metrics.csv writes it (float32's shortest round-trip text, so equal text is
+    equal bits). Returns the columns compared, the shared rows, per variant ``[identical,
+    shared]``, the rows only one run has, and the first differing row's first differing column
+    (or None)."""
+    def rows(run_dir):
+        with (Path(run_dir) / "metrics.csv").open(newline="") as fh:
+            return {(r["variant"], int(r["seed"]), int(r["env_steps"])): r for r in csv.DictReader(fh)}
+
+    a, b = rows(run_a), rows(run_b)
+    shared = sorted(a.keys() & b.keys())
+    columns = [c for c in next(iter(a.values()), {}) if c in next(iter(b.values()), {}) and c not in TIMING]
+    per_variant, first = {}, None
+    for key in shared:
+        differ = [c for c in columns if a[key][c] != b[key][c]]
+        counts = per_variant.setdefault(key[0], [0, 0])
+        counts[0] += not differ
+        counts[1] += 1
+        if differ and first is None:
+            first = dict(variant=key[0], seed=key[1], env_steps=key[2], column=differ[0],
+                         a=a[key][differ[0]], b=b[key][differ[0]])
+    return dict(columns=columns, shared=len(shared), identical=sum(c[0] for c in per_variant.values()),
+                per_variant=per_variant, only_a=len(a.keys() - b.keys()), only_b=len(b.keys() - a.keys()),
+                first=first)
+
+
+def format_identical(report: dict, run_a: str, run_b: str) -> str:
+    """``identical_rows`` as a line, a table per variant and the first difference."""
+    a, b = str(run_a), str(run_b)  # as given: two runs of one name differ in their folders
+    lines = [f"{a} against {b}: {report['identical']} of {report['shared']} shared rows (variant, seed, "
+             f"evaluation) identical in all {len(report['columns'])} columns but {', '.join(TIMING)}",
+             "", "| variant | shared rows | identical |", "|---|---|---|"]
+    lines += [f"| {v} | {n} | {same} |" for v, (same, n) in report["per_variant"].items()]
+    f = report["first"]
+    if f:
+        lines += ["", f"first difference: {f['variant']}, seed {f['seed']}, {f['env_steps']:,} env steps: "
+                      f"{f['column']} {f['a']} against {f['b']}"]
+    if report["only_a"] or report["only_b"]:
+        lines += ["", f"rows in only one run: {report['only_a']} in {a}, {report['only_b']} in {b}"]
+    return "\n".join(lines)

@@ -7,6 +7,7 @@ second), so this module compiles no real agent.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import subprocess
 import sys
@@ -267,3 +268,38 @@ def test_unknown_env_lists_only_the_envs_of_that_agent(capsys):
     assert _exit_code(lambda: cli.main(["sac", "--env", "Nope", "--out", "x"])) == 2
     err = capsys.readouterr().err
     assert "halfcheetah" in err and "CartPole-v1" not in err
+
+
+def test_compare_identical_counts_bit_identical_rows_and_names_the_first_difference(two_runs, tmp_path, capsys):
+    """A rerun of run_a is identical row for row (its timing columns aside); one changed value is
+    the first difference, named; runs with no shared row, or a third run, are one line, exit 2."""
+    from anstep_jax import plotting
+
+    assert set(plotting.TIMING) == set(run_lib.TIMING_COLUMNS)
+    a = two_runs[0]
+    rerun = tmp_path / "rerun"
+    run_lib.run("fake", fake.FakeConfig(out=str(rerun), seeds=3, progress=False), fake.make_fake_trainer)
+    report = plotting.identical_rows(a, rerun)
+    assert report["shared"] > 0 and report["identical"] == report["shared"] and report["first"] is None
+    assert "sps" not in report["columns"] and "eval_return" in report["columns"]
+    assert cli.main(["compare", str(a), str(rerun), "--identical"]) == 0
+    assert f"{report['shared']} of {report['shared']} shared rows" in capsys.readouterr().out
+
+    with (rerun / "metrics.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    rows[1]["loss"] = str(float(rows[1]["loss"]) + 1.0)
+    with (rerun / "metrics.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    report = plotting.identical_rows(a, rerun)
+    assert report["identical"] == report["shared"] - 1
+    first = report["first"]
+    assert (first["variant"], first["seed"], first["env_steps"], first["column"]) == (
+        rows[1]["variant"], int(rows[1]["seed"]), int(rows[1]["env_steps"]), "loss")
+    assert cli.main(["compare", str(a), str(rerun), "--identical"]) == 0
+    assert "first difference:" in capsys.readouterr().out
+
+    assert _exit_code(lambda: cli.main(["compare", *map(str, two_runs), "--identical"])) == 2
+    assert "share no" in capsys.readouterr().err
+    assert _exit_code(lambda: cli.main(["compare", str(a), str(rerun), str(a), "--identical"])) == 2
