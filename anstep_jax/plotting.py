@@ -230,7 +230,7 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-TIMING = ("sps", "wall_s")  # run.TIMING_COLUMNS: the only columns two identical runs differ in
+TIMING = ("sps", "wall_s")  # the only columns two identical runs differ in (run.TIMING_COLUMNS is this)
 
 
 def identical_rows(run_a: Path | str, run_b: Path | str) -> dict:

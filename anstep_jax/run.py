@@ -50,6 +50,7 @@ import numpy as np
 from anstep_jax import sharding
 from anstep_jax.agents.common import N_DISTRIBUTION_COLUMNS, TargetParams, Trainer, stack_variants
 from anstep_jax.config import ConfigError
+from anstep_jax.plotting import TIMING
 
 RUN_FILES = ("config.json", "metrics.csv", "summary.json", "curve.png")
 RUN_DIRS = ("checkpoints", "tb")
@@ -63,7 +64,7 @@ METRIC_COLUMNS = (
 # traces c = lambda min(1, pi/mu) leave, where mean_n_effective is the window it may use) and
 # SAC's actor loss, entropy temperature (at the chunk's end) and policy entropy (the mean of
 # -log pi over the chunk's updates); the last three are empty for DQN
-TIMING_COLUMNS = ("sps", "wall_s")  # the only columns that differ between identical runs
+TIMING_COLUMNS = TIMING  # the only columns that differ between identical runs (plotting.TIMING)
 # Fields that may change on --resume: they do not change what is computed.
 RESUME_MAY_CHANGE = {"resume", "overwrite", "progress", "out", "config", "keep", "checkpoint_every",
                      "devices"}
